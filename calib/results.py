@@ -1,0 +1,225 @@
+"""Calibration results: the contract between ``calib`` (writes) and replay / ESP (read).
+
+Frozen dataclasses with ``to_dict``/``from_dict`` mirroring the TOML files ``calib friction`` and
+``calib inertia`` write.  Units are in every field name of the file format and in the docstrings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from logtools.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class RoadLoad:
+    """Coast-down road load ``F_RL(v) = A + B v + C v^2`` (SAE J2263 / J1263 form) at ``reference_mass_kg``.
+
+    A and B are the rolling (tire) part and scale with mass; C is the aerodynamic part and does
+    not, so that a heavier vehicle is not mistaken for more friction.
+
+    Attributes:
+        a_N: A [N]. b_N_per_mps: B [N/(m/s)]. c_N_per_mps2: C [N/(m/s)^2].
+        reference_mass_kg: the test mass of the coast-downs [kg].
+        a_std_N, b_std_N_per_mps, c_std_N_per_mps2: standard errors of the fit.
+        n_segments: coast-down segments used. duration_s: their total time span [s].
+    """
+
+    a_N: float
+    b_N_per_mps: float
+    c_N_per_mps2: float
+    reference_mass_kg: float
+    a_std_N: float = float("nan")
+    b_std_N_per_mps: float = float("nan")
+    c_std_N_per_mps2: float = float("nan")
+    n_segments: int = 0
+    duration_s: float = 0.0
+
+    def rolling_force(self, speed_mps: np.ndarray | float, mass_kg: float | None = None) -> np.ndarray:
+        """Mass-proportional part (A + B v) m / m_ref [N]; speed [m/s], mass [kg] (default: reference)."""
+        scale = 1.0 if mass_kg is None else mass_kg / self.reference_mass_kg
+        return (self.a_N + self.b_N_per_mps * np.asarray(speed_mps, dtype=float)) * scale
+
+    def aero_force(self, speed_mps: np.ndarray | float) -> np.ndarray:
+        """Aerodynamic part C v^2 [N]; speed [m/s]."""
+        speed = np.asarray(speed_mps, dtype=float)
+        return self.c_N_per_mps2 * speed * speed
+
+    def force(self, speed_mps: np.ndarray | float, mass_kg: float | None = None) -> np.ndarray:
+        """Total road load [N] at speed [m/s] and mass [kg] (default: the reference mass)."""
+        return self.rolling_force(speed_mps, mass_kg) + self.aero_force(speed_mps)
+
+
+@dataclass(frozen=True)
+class GearFriction:
+    """Powertrain friction loss in one gear as a force at the wheels (eq. 6 of the paper minus road load).
+
+    Attributes:
+        gear: forward gear 1..N.
+        speed_mps: speeds at which the loss was measured [m/s], increasing.
+        force_N: friction loss at those speeds [N].
+        std_N: its standard error [N].
+        n_segments: cruise segments used. duration_s: their total time [s].
+    """
+
+    gear: int
+    speed_mps: tuple[float, ...]
+    force_N: tuple[float, ...]
+    std_N: tuple[float, ...]
+    n_segments: int = 0
+    duration_s: float = 0.0
+
+    def force(self, speed_mps: np.ndarray | float) -> np.ndarray:
+        """Friction loss [N] at speed [m/s]: linear between measured speeds, held beyond them."""
+        return np.interp(speed_mps, self.speed_mps, self.force_N)
+
+
+@dataclass(frozen=True)
+class SourceFile:
+    """An input log: its path as given and its SHA-256."""
+
+    path: str
+    sha256: str
+
+
+@dataclass(frozen=True)
+class FrictionCalibration:
+    """Result of ``calib friction``: road load plus friction loss per gear."""
+
+    road_load: RoadLoad
+    gears: tuple[GearFriction, ...]
+    sources: tuple[SourceFile, ...] = field(default_factory=tuple)
+
+    def gear_friction(self, gear: int) -> GearFriction:
+        for entry in self.gears:
+            if entry.gear == gear:
+                return entry
+        calibrated = sorted(entry.gear for entry in self.gears)
+        raise KeyError(f"gear {gear} has no friction calibration (calibrated gears: {calibrated})")
+
+    def friction_force(self, gear: int, speed_mps: np.ndarray | float) -> np.ndarray:
+        """Friction loss [N] in ``gear`` at speed [m/s]."""
+        return self.gear_friction(gear).force(speed_mps)
+
+    def total_resistance(self, gear: int, speed_mps: np.ndarray | float, mass_kg: float) -> np.ndarray:
+        """R_total of eq. 6 [N]: road load at ``mass_kg`` plus the gear's friction loss."""
+        return self.road_load.force(speed_mps, mass_kg) + self.friction_force(gear, speed_mps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "road_load": _dataclass_dict(self.road_load),
+            "gear": [_dataclass_dict(entry) for entry in self.gears],
+            "source": [_dataclass_dict(source) for source in self.sources],
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "friction calibration") -> FrictionCalibration:
+        try:
+            road_load = RoadLoad(**_known(RoadLoad, data["road_load"]))
+            gears = tuple(
+                GearFriction(
+                    gear=int(g["gear"]),
+                    speed_mps=tuple(map(float, g["speed_mps"])),
+                    force_N=tuple(map(float, g["force_N"])),
+                    std_N=tuple(map(float, g["std_N"])),
+                    n_segments=int(g.get("n_segments", 0)),
+                    duration_s=float(g.get("duration_s", 0.0)),
+                )
+                for g in data.get("gear", [])
+            )
+            sources = tuple(SourceFile(**_known(SourceFile, s)) for s in data.get("source", []))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{source}: not a friction calibration ({exc})") from None
+        return cls(road_load=road_load, gears=gears, sources=sources)
+
+
+@dataclass(frozen=True)
+class GearInertia:
+    """Equivalent powertrain inertia in one gear (eq. 7 of the paper), as a mass at the wheels.
+
+    Attributes:
+        gear: forward gear 1..N.
+        equivalent_mass_kg: J_eq / r_eff^2 [kg].
+        std_kg: its standard error [kg].
+        r_squared: coefficient of determination of the T_I-on-a_x regression [1] (linearity check).
+        n_windows: constant-acceleration windows used. duration_s: their total time [s].
+    """
+
+    gear: int
+    equivalent_mass_kg: float
+    std_kg: float
+    r_squared: float = float("nan")
+    n_windows: int = 0
+    duration_s: float = 0.0
+
+    def equivalent_inertia_kg_m2(self, tire_effective_radius_m: float) -> float:
+        """J_eq = m_eq r_eff^2 [kg m^2]."""
+        return self.equivalent_mass_kg * tire_effective_radius_m**2
+
+
+@dataclass(frozen=True)
+class InertiaCalibration:
+    """Result of ``calib inertia``.
+
+    Attributes:
+        gears: per-gear equivalent inertia.
+        reference_mass_kg: the known vehicle mass during the runs [kg].
+        torque_lag_s: estimated delay of the engine-torque signal relative to acceleration [s]
+            (positive: torque arrives later).
+        sources: input logs.
+    """
+
+    gears: tuple[GearInertia, ...]
+    reference_mass_kg: float
+    torque_lag_s: float = 0.0
+    sources: tuple[SourceFile, ...] = field(default_factory=tuple)
+
+    def gear_inertia(self, gear: int) -> GearInertia:
+        for entry in self.gears:
+            if entry.gear == gear:
+                return entry
+        calibrated = sorted(entry.gear for entry in self.gears)
+        raise KeyError(f"gear {gear} has no inertia calibration (calibrated gears: {calibrated})")
+
+    def equivalent_mass(self, gear: int) -> float:
+        """J_eq / r_eff^2 in ``gear`` [kg]."""
+        return self.gear_inertia(gear).equivalent_mass_kg
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "reference_mass_kg": self.reference_mass_kg,
+            "torque_lag_s": self.torque_lag_s,
+            "gear": [_dataclass_dict(entry) for entry in self.gears],
+            "source": [_dataclass_dict(source) for source in self.sources],
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "inertia calibration") -> InertiaCalibration:
+        try:
+            gears = tuple(GearInertia(**_known(GearInertia, g)) for g in data["gear"])
+            sources = tuple(SourceFile(**_known(SourceFile, s)) for s in data.get("source", []))
+            return cls(
+                gears=gears,
+                reference_mass_kg=float(data["reference_mass_kg"]),
+                torque_lag_s=float(data.get("torque_lag_s", 0.0)),
+                sources=sources,
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{source}: not an inertia calibration ({exc})") from None
+
+
+def _dataclass_dict(obj: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in obj.__dataclass_fields__:
+        value = getattr(obj, name)
+        out[name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _known(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
+    """Keep the keys ``cls`` has (extra keys in a file, such as comments-as-data, are ignored)."""
+    return {key: value for key, value in data.items() if key in cls.__dataclass_fields__}

@@ -1,0 +1,65 @@
+"""Shared command-line plumbing for the ``calib`` and ``pipelines`` commands.
+
+Each command is a module in ``<package>/cli/`` defining ``add_subparser(subparsers)`` which
+registers a parser whose ``func`` default is ``_do_<command>(args) -> int``.  The root turns a
+user's mistake (our error families, a missing file) into one line ``error: ...`` and exit status 2;
+``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+import traceback
+from collections.abc import Sequence
+from types import ModuleType
+
+from calib.errors import CalibrationError
+from logtools.errors import LogtoolsError
+
+# Errors that are the user's input, not our bug: one line, no traceback.
+USER_ERRORS: tuple[type[BaseException], ...] = (LogtoolsError, CalibrationError, FileNotFoundError,
+                                                 IsADirectoryError, PermissionError, FileExistsError)
+
+
+def _command_modules(package: ModuleType) -> list[ModuleType]:
+    modules = []
+    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{package.__name__}.{info.name}")
+        if hasattr(module, "add_subparser"):
+            modules.append(module)
+    return modules
+
+
+def build_parser(prog: str, description: str, package: ModuleType) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module in _command_modules(package):
+        module.add_subparser(subparsers)
+    return parser
+
+
+def run(prog: str, description: str, package: ModuleType, argv: Sequence[str] | None = None) -> int:
+    parser = build_parser(prog, description, package)
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except USER_ERRORS as exc:
+        if args.debug:
+            traceback.print_exc()
+        message = str(exc)
+        if isinstance(exc, OSError) and exc.filename is not None:
+            message = f"{exc.filename}: {exc.strerror}"
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,56 @@
+"""The shared contracts: data sheet parsing errors name the key; calibration files round-trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib import FrictionCalibration, GearFriction, GearInertia, InertiaCalibration, RoadLoad
+from calib.vehicle import VehicleDataSheet
+from logtools.errors import ConfigError
+from logtools.glossary import GLOSSARY
+
+SHEET = {
+    "vehicle": {"name": "test", "nominal_mass_kg": 1810.0, "driven_axle": "front"},
+    "geometry": {"wheelbase_m": 2.7, "front_axle_to_cg_m": 1.1, "cg_height_m": 0.65,
+                 "track_width_front_m": 1.6, "track_width_rear_m": 1.6, "vehicle_width_m": 1.85},
+    "aero": {"frontal_area_m2": 2.6, "drag_coefficient": 0.36},
+    "steering": {"ratio": 16.0},
+    "tire": {"effective_radius_m": 0.35},
+    "transmission": {"gear_ratios": [4.4, 2.7, 1.8, 1.3, 1.0, 0.8], "final_drive_ratio": 3.5,
+                     "lockup_gears": [3, 4, 5, 6]},
+    "torque_converter": {"speed_ratio": [0.0, 0.5, 0.9, 1.0], "torque_ratio": [2.0, 1.5, 1.0, 1.0],
+                         "capacity_factor_rad_s_per_sqrt_Nm": [14.0, 15.0, 20.0, 60.0]},
+    "engine": {"idle_speed_rad_s": 78.5, "max_speed_rad_s": 680.0},
+}
+
+
+def test_data_sheet_round_trip_and_interpolation() -> None:
+    sheet = VehicleDataSheet.from_dict(SHEET)
+    assert VehicleDataSheet.from_dict(sheet.to_dict()) == sheet
+    # R_TC is linear in the table: halfway between (0.5, 1.5) and (0.9, 1.0) is 1.25.
+    assert sheet.torque_ratio(0.7) == pytest.approx(1.25, abs=1e-12)
+    assert sheet.overall_ratio(1) == pytest.approx(4.4 * 3.5)
+
+
+def test_data_sheet_missing_ratio_names_the_key() -> None:
+    broken = {**SHEET, "transmission": {"gear_ratios": [4.4], "lockup_gears": []}}
+    with pytest.raises(ConfigError, match=r"transmission\.final_drive_ratio"):
+        VehicleDataSheet.from_dict(broken, source="car.toml")
+
+
+def test_calibration_round_trip_and_road_load_mass_scaling() -> None:
+    road = RoadLoad(a_N=150.0, b_N_per_mps=2.0, c_N_per_mps2=0.5, reference_mass_kg=1800.0)
+    # Only the rolling part scales with mass: doubling the mass at 10 m/s adds (150 + 20) N.
+    assert road.force(10.0, 3600.0) - road.force(10.0) == pytest.approx(170.0)
+    friction = FrictionCalibration(road, (GearFriction(1, (5.0, 10.0), (80.0, 100.0), (3.0, 4.0)),))
+    assert FrictionCalibration.from_dict(friction.to_dict()) == friction
+    assert friction.friction_force(1, 7.5) == pytest.approx(90.0)
+    inertia = InertiaCalibration((GearInertia(1, 250.0, 5.0),), reference_mass_kg=1810.0, torque_lag_s=0.02)
+    assert InertiaCalibration.from_dict(inertia.to_dict()) == inertia
+
+
+def test_glossary_units_are_si() -> None:
+    allowed = {"rad/s", "N*m", "1", "bool", "m/s", "m/s^2", "rad", "Pa"}
+    assert {signal.unit for signal in GLOSSARY.values()} <= allowed
+    assert np.all([signal.kind in ("continuous", "discrete") for signal in GLOSSARY.values()])

@@ -1,0 +1,91 @@
+"""Readers: a log file -> ``Frames`` (columnar numpy), the format chosen from the suffix.
+
+Suffixes: ``.log`` candump, ``.asc`` Vector ASC, ``.blf`` Vector BLF, ``.mf4``/``.mdf`` ASAM MDF4 bus
+logging, ``.mcap`` MCAP (the project's raw-frame convention, see ``logtools.readers.mcap``).
+
+Every reader is strict: a malformed file raises ``LogFormatError`` with one line naming the file,
+the position (line, byte offset or frame index) and what was expected.  Options, the same for all:
+
+- ``on_backwards``: ``"error"`` (default) refuses a timestamp earlier than its predecessor and names
+  the frame index; ``"sort"`` sorts the frames by time (stable) and warns.
+- ``allow_truncated``: keep what was read before the damage of a truncated/corrupt file (a BLF
+  container, a half-written last line) instead of raising; ``metadata["truncated"]`` says how much
+  was dropped, and a warning is issued.
+- ``duplicates``: ``"keep"`` (default) or ``"drop"`` exact duplicate frames (same time, bus, ID,
+  flags and payload); their count is always in ``metadata["duplicate_frames"]``.
+
+Readers never write to their input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from logtools.errors import LogFormatError
+from logtools.frames import Frames
+
+SUFFIXES = {
+    ".log": "candump",
+    ".candump": "candump",
+    ".asc": "asc",
+    ".blf": "blf",
+    ".mf4": "mf4",
+    ".mdf": "mf4",
+    ".mcap": "mcap",
+}
+
+
+def read_frames(
+    path: str | Path,
+    *,
+    on_backwards: str = "error",
+    allow_truncated: bool = False,
+    duplicates: str = "keep",
+    **options: Any,
+) -> Frames:
+    """Every data frame of a log in columnar form; the format comes from the file's suffix.
+
+    Remote and error frames are skipped and counted in ``frames.metadata``.  ``time_s`` [s] is from
+    the log's start, ``start_time`` [s since the Unix epoch] when the file states it.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    kind = SUFFIXES.get(path.suffix.lower())
+    if kind is None:
+        raise LogFormatError(
+            f"{path}: unknown log suffix {path.suffix!r}; expected one of {', '.join(sorted(SUFFIXES))}"
+        )
+    common = {"on_backwards": on_backwards, "allow_truncated": allow_truncated, "duplicates": duplicates}
+    if kind == "candump":
+        from logtools.readers.candump import read_candump
+
+        return read_candump(path, **common, **options)
+    if kind == "asc":
+        from logtools.readers.asc import read_asc
+
+        return read_asc(path, **common, **options)
+    if kind == "blf":
+        from logtools.readers.blf import read_blf
+
+        return read_blf(path, **common, **options)
+    if kind == "mf4":
+        from logtools.readers.mf4 import read_mf4
+
+        return read_mf4(path, **common, **options)
+    from logtools.readers.mcap import read_mcap_frames
+
+    return read_mcap_frames(path, **common, **options)
+
+
+def read_mcap_signals(path: str | Path) -> pd.DataFrame:
+    """Decoded signals from an MCAP file of the project's signal convention (see ``logtools.readers.mcap``)."""
+    from logtools.readers.mcap import read_mcap_signals as _read
+
+    return _read(path)
+
+
+__all__ = ["SUFFIXES", "read_frames", "read_mcap_signals"]

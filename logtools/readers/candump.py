@@ -1,0 +1,259 @@
+"""Linux can-utils candump logs (``candump -l``, ``.log``).
+
+One frame per line::
+
+    (1436509052.249713) can0 123#DEADBEEF          classic frame, 3 hex digits: 11-bit ID
+    (1436509052.249713) can0 18FEF100#0102         8 hex digits: 29-bit (extended) ID
+    (1436509052.249713) can1 123##1DEADBEEF        CAN FD: '##', a flags nibble, then the data
+    (1436509052.249713) can0 123#R                 remote frame: skipped and counted
+    (1436509052.249713) can0 20000080#0000000000000000   error frame (CAN_ERR_FLAG): skipped, counted
+
+The bytes are parsed by one compiled (numba) pass over the file into preallocated arrays: no
+Python object per frame.  Interfaces become bus numbers in order of first appearance; the names
+are in ``frames.metadata["bus_names"]``.  Timestamps that look like Unix times (after 1980) give
+``start_time`` = the first frame's time and ``time_s`` from it; otherwise the file's own clock is kept.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from logtools.errors import LogFormatError
+from logtools.frames import Frames
+from logtools.readers._common import check_options, finish, line_text, read_input
+
+# Unix time of 1980-01-01: smaller first timestamps are a relative clock (candump -t d/z).
+_EPOCH_PLAUSIBLE_S = 315532800.0
+
+_EXPECTED = {
+    1: "expected '(' and a timestamp at the start of the line",
+    2: "expected the timestamp's digits after '('",
+    3: "expected ')' after the timestamp",
+    4: "expected an interface name (e.g. can0) after the timestamp",
+    5: "expected a CAN ID of 1 to 8 hex digits after the interface",
+    6: "expected '#' (classic) or '##' (CAN FD) after the CAN ID",
+    7: "expected the payload as pairs of hex digits",
+    8: "expected at most 8 data bytes (classic) or 64 (CAN FD)",
+    9: "expected a hex flags nibble after '##'",
+    10: "expected a CAN FD length (0-8, 12, 16, 20, 24, 32, 48 or 64 bytes)",
+}
+
+
+@numba.njit(cache=True, inline="always")
+def _hex(c: int) -> int:
+    if 48 <= c <= 57:
+        return c - 48
+    if 65 <= c <= 70:
+        return c - 55
+    if 97 <= c <= 102:
+        return c - 87
+    return -1
+
+
+@numba.njit(cache=True)
+def _parse(buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id, is_ext, is_fd, length, data):
+    n = buf.size
+    width = data.shape[1]
+    pos = 0
+    k = 0
+    line = 0
+    remote = 0
+    error_frames = 0
+    while pos < n:
+        line += 1
+        start = pos
+        end = pos
+        while end < n and buf[end] != 10:
+            end += 1
+        nxt = end + 1
+        e = end
+        if e > start and buf[e - 1] == 13:
+            e -= 1
+        p = start
+        while p < e and (buf[p] == 32 or buf[p] == 9):
+            p += 1
+        if p == e:
+            pos = nxt
+            continue
+        if buf[p] != 40:
+            return k, remote, error_frames, 1, line, start
+        p += 1
+        sec = 0
+        nd = 0
+        while p < e and 48 <= buf[p] <= 57:
+            sec = sec * 10 + (buf[p] - 48)
+            p += 1
+            nd += 1
+        if nd == 0:
+            return k, remote, error_frames, 2, line, start
+        frac = 0.0
+        if p < e and buf[p] == 46:
+            p += 1
+            fi = 0
+            fd = 0
+            while p < e and 48 <= buf[p] <= 57:
+                fi = fi * 10 + (buf[p] - 48)
+                fd += 1
+                p += 1
+            frac = fi / 10.0**fd
+        if p >= e or buf[p] != 41:
+            return k, remote, error_frames, 3, line, start
+        p += 1
+        while p < e and (buf[p] == 32 or buf[p] == 9):
+            p += 1
+        s0 = p
+        h = np.int64(7)
+        while p < e and buf[p] != 32 and buf[p] != 9:
+            h = h * np.int64(131) + np.int64(buf[p])
+            p += 1
+        if p == s0 or p >= e:
+            return k, remote, error_frames, 4, line, start
+        s1 = p
+        while p < e and (buf[p] == 32 or buf[p] == 9):
+            p += 1
+        ident = 0
+        nd = 0
+        while p < e and _hex(buf[p]) >= 0:
+            ident = ident * 16 + _hex(buf[p])
+            nd += 1
+            p += 1
+        if nd == 0 or nd > 8:
+            return k, remote, error_frames, 5, line, start
+        if p >= e or buf[p] != 35:
+            return k, remote, error_frames, 6, line, start
+        p += 1
+        fd_frame = False
+        if p < e and buf[p] == 35:
+            fd_frame = True
+            p += 1
+            if p >= e or _hex(buf[p]) < 0:
+                return k, remote, error_frames, 9, line, start
+            p += 1
+        elif p < e and (buf[p] == 82 or buf[p] == 114):
+            remote += 1
+            pos = nxt
+            continue
+        limit = 64 if fd_frame else 8
+        nbytes = 0
+        while p < e and _hex(buf[p]) >= 0:
+            if p + 1 >= e or _hex(buf[p + 1]) < 0:
+                return k, remote, error_frames, 7, line, start
+            if nbytes >= limit or nbytes >= width:
+                return k, remote, error_frames, 8, line, start
+            data[k, nbytes] = _hex(buf[p]) * 16 + _hex(buf[p + 1])
+            nbytes += 1
+            p += 2
+        # Newer candump writes an optional direction token (T/R) after the payload.
+        while p < e and (buf[p] == 32 or buf[p] == 9):
+            p += 1
+        if p < e:
+            if not ((buf[p] == 84 or buf[p] == 82) and (p + 1 == e or buf[p + 1] == 32 or buf[p + 1] == 9)):
+                return k, remote, error_frames, 7, line, start
+        if fd_frame and nbytes > 8 and nbytes not in (12, 16, 20, 24, 32, 48, 64):
+            return k, remote, error_frames, 10, line, start
+        extended = nd > 3
+        if extended and (ident & 0x20000000) != 0:
+            # CAN_ERR_FLAG: an error frame, not data.
+            error_frames += 1
+            for j in range(nbytes):
+                data[k, j] = 0
+            pos = nxt
+            continue
+        seconds[k] = sec
+        fraction[k] = frac
+        iface_start[k] = s0
+        iface_len[k] = s1 - s0
+        iface_hash[k] = h
+        frame_id[k] = ident & 0x1FFFFFFF
+        is_ext[k] = extended
+        is_fd[k] = fd_frame
+        length[k] = nbytes
+        k += 1
+        pos = nxt
+    return k, remote, error_frames, 0, line, n
+
+
+def read_candump(
+    path: str | Path,
+    *,
+    on_backwards: str = "error",
+    allow_truncated: bool = False,
+    duplicates: str = "keep",
+) -> Frames:
+    """All data frames of a candump log; see the module docstring for the format and the options."""
+    path = Path(path)
+    check_options(on_backwards, duplicates)
+    raw = read_input(path, "candump")
+    buf = np.frombuffer(raw, np.uint8)
+    capacity = int(np.count_nonzero(buf == 10)) + 1
+    width = 64 if b"##" in raw else 8
+    seconds = np.empty(capacity, np.int64)
+    fraction = np.empty(capacity, np.float64)
+    iface_start = np.empty(capacity, np.int64)
+    iface_len = np.empty(capacity, np.int64)
+    iface_hash = np.empty(capacity, np.int64)
+    frame_id = np.empty(capacity, np.uint32)
+    is_ext = np.empty(capacity, np.bool_)
+    is_fd = np.empty(capacity, np.bool_)
+    length = np.empty(capacity, np.uint8)
+    data = np.zeros((capacity, width), np.uint8)
+    count, remote, error_frames, code, line, line_start = _parse(
+        buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id, is_ext, is_fd, length, data
+    )
+    metadata: dict = {"format": "candump", "remote_frames_skipped": int(remote), "error_frames_skipped": int(error_frames)}
+    if code:
+        message = f"{path}: line {line} (byte {line_start}): {_EXPECTED[code]}; found {line_text(raw, line_start)!r}"
+        last_line = raw.find(b"\n", line_start) < 0 or not raw[raw.find(b"\n", line_start) :].strip()
+        if not (allow_truncated and last_line):
+            if last_line:
+                message += " (a half-written last line: read with allow_truncated=True to drop it)"
+            raise LogFormatError(message)
+        metadata["truncated"] = {"line": int(line), "byte_offset": int(line_start), "dropped_lines": 1}
+        warnings.warn(f"{message}; dropped the half-written last line", stacklevel=2)
+    sl = slice(0, count)
+    bus, names = _bus_numbers(raw, iface_hash[sl], iface_start[sl], iface_len[sl])
+    metadata["bus_names"] = names
+    sec = seconds[sl]
+    frac = fraction[sl]
+    start_time = None
+    if count:
+        time_s = (sec - sec[0]).astype(np.float64) + (frac - frac[0])
+        first = float(sec[0]) + float(frac[0])
+        if first >= _EPOCH_PLAUSIBLE_S:
+            start_time = first
+        else:
+            time_s = time_s + first
+    else:
+        time_s = np.zeros(0)
+    frames = Frames(
+        time_s=time_s,
+        bus=bus,
+        frame_id=frame_id[sl].copy(),
+        is_extended=is_ext[sl].copy(),
+        is_fd=is_fd[sl].copy(),
+        length=length[sl].copy(),
+        data=data[sl].copy() if count < capacity else data,
+        start_time=start_time,
+        source=str(path),
+        metadata=metadata,
+    )
+    return finish(frames, path, on_backwards, duplicates)
+
+
+def _bus_numbers(raw: bytes, hashes: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
+    if hashes.size == 0:
+        return np.zeros(0, np.int16), {}
+    unique, first, inverse = np.unique(hashes, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty(len(unique), np.int16)
+    rank[order] = np.arange(len(unique), dtype=np.int16)
+    names = {}
+    for position in order:
+        index = first[position]
+        start = int(starts[index])
+        names[int(rank[position])] = raw[start : start + int(lengths[index])].decode("utf-8", "replace")
+    return rank[inverse.ravel()], names

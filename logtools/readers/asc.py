@@ -1,0 +1,388 @@
+"""Vector ASCII logs (``.asc``), classic CAN and CAN FD lines.
+
+Header lines (``date ...``, ``base hex|dec  timestamps absolute|relative``, ``internal events
+logged``, ``// comments``, ``Begin/End TriggerBlock``) are read for the start time, the number base
+and the time format.  Event lines start with a timestamp [s]:
+
+    2.5010 2  C8       Tx   d 8 09 08 07 06 05 04 03 02  Length = ...     classic data frame
+    2.5100 2  100      Rx   r                                             remote: skipped, counted
+    2.5010 1  ErrorFrame ...                                              error: skipped, counted
+   30.0050 CANFD 1 Rx 300  [name]  <brs> <esi> <dlc> <length> <bytes...> ... CAN FD frame
+    0.0159 CAN 1 Status:...  /  1 Statistic: ...  /  1 J1939TP ...        other events: counted
+
+``time_s`` is the file's measurement clock (0 = measurement start; ``timestamps relative`` lines
+are summed); ``start_time`` is the ``date`` header, read as UTC because the file has no time zone.
+Bus = the channel number as the file writes it (Vector channels start at 1; python-can subtracts 1).
+Parsing is one compiled (numba) pass over the bytes; strictness: an event line that starts like
+a CAN frame but does not finish as one, or a line that is neither an event nor a known header,
+raises with its line number and the text that was expected.
+"""
+
+from __future__ import annotations
+
+import calendar
+import re
+import warnings
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from logtools.errors import LogFormatError
+from logtools.frames import Frames
+from logtools.readers._common import check_options, finish, line_text, read_input
+
+_EXPECTED = {
+    1: "expected a header line (date, base, //, internal events logged, Begin/End TriggerBlock) or an event "
+    "line starting with a timestamp",
+    2: "expected an event after the timestamp",
+    3: "expected Rx or Tx after the CAN ID",
+    4: "expected 'd <dlc> <data bytes>' or 'r' after Rx/Tx",
+    5: "expected a data length code",
+    6: "expected as many data bytes as the data length code says",
+    7: "expected 'Rx' or 'Tx' after the CANFD channel",
+    8: "expected a CAN ID after the CANFD direction",
+    9: "expected '<brs> <esi> <dlc> <data length>' after the CANFD ID",
+    10: "expected as many data bytes as the CANFD data length says",
+    11: "expected a timestamp of the form <seconds>.<fraction>",
+}
+
+# Header keywords a non-event line may start with (lower case).
+_KEYWORDS = ("//", "date", "base", "internal", "no internal", "begin", "end")
+_KEYWORD_BYTES = np.frombuffer("".join(_KEYWORDS).encode(), np.uint8)
+_KEYWORD_OFFSETS = np.cumsum([0] + [len(word) for word in _KEYWORDS]).astype(np.int64)
+
+_DLC_TO_LENGTH = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64], np.int64)
+
+_MONTHS = {
+    "jan": 1, "feb": 2, "mar": 3, "mär": 3, "apr": 4, "may": 5, "mai": 5, "jun": 6, "jul": 7,
+    "aug": 8, "sep": 9, "oct": 10, "okt": 10, "nov": 11, "dec": 12, "dez": 12,
+}  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _is_space(c: int) -> bool:
+    return c == 32 or c == 9
+
+
+@numba.njit(cache=True, inline="always")
+def _digit(c: int, base: int) -> int:
+    if 48 <= c <= 57:
+        return c - 48
+    if base == 16:
+        if 65 <= c <= 70:
+            return c - 55
+        if 97 <= c <= 102:
+            return c - 87
+    return -1
+
+
+@numba.njit(cache=True)
+def _skip(buf, p, e):
+    while p < e and _is_space(buf[p]):
+        p += 1
+    return p
+
+
+@numba.njit(cache=True)
+def _token_end(buf, p, e):
+    while p < e and not _is_space(buf[p]):
+        p += 1
+    return p
+
+
+@numba.njit(cache=True)
+def _number(buf, p, q, base):
+    """Value of buf[p:q] in ``base``, -1 if not a number."""
+    if q <= p:
+        return -1
+    value = 0
+    for i in range(p, q):
+        d = _digit(buf[i], base)
+        if d < 0:
+            return -1
+        value = value * base + d
+    return value
+
+
+@numba.njit(cache=True)
+def _word_ci(buf, p, e, word):
+    """buf[p:] starts with ``word`` (ASCII bytes, compared case-insensitively)."""
+    if e - p < word.size:
+        return False
+    for i in range(word.size):
+        c = buf[p + i]
+        if 65 <= c <= 90:
+            c += 32
+        if c != word[i]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, frame_id, is_ext, is_fd, length, data):
+    n = buf.size
+    width = data.shape[1]
+    error_frame_word = np.array([101, 114, 114, 111, 114, 102, 114, 97, 109, 101], np.uint8)  # "errorframe"
+    pos = 0
+    k = 0
+    line = 0
+    remote = 0
+    error_frames = 0
+    other = 0
+    clock = 0.0
+    while pos < n:
+        line += 1
+        start = pos
+        end = pos
+        while end < n and buf[end] != 10:
+            end += 1
+        nxt = end + 1
+        e = end
+        if e > start and buf[e - 1] == 13:
+            e -= 1
+        p = _skip(buf, start, e)
+        if p == e:
+            pos = nxt
+            continue
+        if not (48 <= buf[p] <= 57):
+            known = False
+            for w in range(offsets.size - 1):
+                if _word_ci(buf, p, e, keywords[offsets[w] : offsets[w + 1]]):
+                    known = True
+                    break
+            if not known:
+                return k, remote, error_frames, other, 1, line, start
+            pos = nxt
+            continue
+        # Timestamp [s].
+        whole = 0
+        while p < e and 48 <= buf[p] <= 57:
+            whole = whole * 10 + (buf[p] - 48)
+            p += 1
+        frac = 0.0
+        if p < e and (buf[p] == 46 or buf[p] == 44):
+            p += 1
+            fi = 0
+            fd = 0
+            while p < e and 48 <= buf[p] <= 57:
+                fi = fi * 10 + (buf[p] - 48)
+                fd += 1
+                p += 1
+            frac = fi / 10.0**fd
+        if p < e and not _is_space(buf[p]):
+            return k, remote, error_frames, other, 11, line, start
+        stamp = whole + frac
+        if relative:
+            clock += stamp
+            stamp = clock
+        p = _skip(buf, p, e)
+        if p == e:
+            return k, remote, error_frames, other, 2, line, start
+        t0 = p
+        t1 = _token_end(buf, p, e)
+        channel = _number(buf, t0, t1, 10)
+        if t1 - t0 == 5 and _word_ci(buf, t0, e, np.array([99, 97, 110, 102, 100], np.uint8)):  # "canfd"
+            p = _skip(buf, t1, e)
+            c1 = _token_end(buf, p, e)
+            channel = _number(buf, p, c1, 10)
+            p = _skip(buf, c1, e)
+            d1 = _token_end(buf, p, e)
+            if not (d1 - p == 2 and (buf[p + 1] == 120 or buf[p + 1] == 88)) or channel < 0:
+                return k, remote, error_frames, other, 7, line, start
+            p = _skip(buf, d1, e)
+            if _word_ci(buf, p, e, error_frame_word):
+                error_frames += 1
+                pos = nxt
+                continue
+            i1 = _token_end(buf, p, e)
+            extended = i1 > p and (buf[i1 - 1] == 120 or buf[i1 - 1] == 88)
+            ident = _number(buf, p, i1 - 1 if extended else i1, base)
+            if ident < 0:
+                return k, remote, error_frames, other, 8, line, start
+            p = _skip(buf, i1, e)
+            f1 = _token_end(buf, p, e)
+            if _number(buf, p, f1, 10) < 0:
+                # An optional symbolic message name before the flags.
+                p = _skip(buf, f1, e)
+                f1 = _token_end(buf, p, e)
+            fields = np.empty(4, np.int64)
+            for j in range(4):
+                fields[j] = _number(buf, p, f1, 16 if j == 2 else 10)
+                if fields[j] < 0:
+                    return k, remote, error_frames, other, 9, line, start
+                p = _skip(buf, f1, e)
+                f1 = _token_end(buf, p, e)
+            nbytes = fields[3]
+            if nbytes == 0:
+                remote += 1
+                pos = nxt
+                continue
+            if nbytes > 64 or nbytes > width:
+                return k, remote, error_frames, other, 10, line, start
+            for j in range(nbytes):
+                value = _number(buf, p, f1, base)
+                if value < 0 or value > 255:
+                    return k, remote, error_frames, other, 10, line, start
+                data[k, j] = value
+                p = _skip(buf, f1, e)
+                f1 = _token_end(buf, p, e)
+            time_s[k] = stamp
+            bus[k] = channel
+            frame_id[k] = ident
+            is_ext[k] = extended
+            is_fd[k] = True
+            length[k] = nbytes
+            k += 1
+            pos = nxt
+            continue
+        if channel < 0:
+            other += 1  # e.g. "CAN 1 Status:", "Start of measurement", "SV: ..."
+            pos = nxt
+            continue
+        p = _skip(buf, t1, e)
+        if _word_ci(buf, p, e, error_frame_word):
+            error_frames += 1
+            pos = nxt
+            continue
+        i1 = _token_end(buf, p, e)
+        extended = i1 > p and (buf[i1 - 1] == 120 or buf[i1 - 1] == 88)
+        ident = _number(buf, p, i1 - 1 if extended else i1, base)
+        if ident < 0:
+            other += 1  # "1 Statistic: ...", "1 J1939TP ...": not CAN frames
+            pos = nxt
+            continue
+        p = _skip(buf, i1, e)
+        d1 = _token_end(buf, p, e)
+        if not (d1 - p == 2 and (buf[p + 1] == 120 or buf[p + 1] == 88) and buf[p] in (82, 84, 114, 116)):
+            return k, remote, error_frames, other, 3, line, start
+        p = _skip(buf, d1, e)
+        kind = _token_end(buf, p, e)
+        if kind - p != 1:
+            return k, remote, error_frames, other, 4, line, start
+        if buf[p] == 114 or buf[p] == 82:
+            remote += 1
+            pos = nxt
+            continue
+        if buf[p] != 100 and buf[p] != 68:
+            return k, remote, error_frames, other, 4, line, start
+        p = _skip(buf, kind, e)
+        l1 = _token_end(buf, p, e)
+        dlc = _number(buf, p, l1, base)
+        if dlc < 0 or dlc > 64:
+            return k, remote, error_frames, other, 5, line, start
+        # As python-can: codes above 8 mean 8 bytes on classic CAN (a code above 15 means 64).
+        nbytes = min(8, dlc_to_length[dlc] if dlc <= 15 else 64)
+        p = _skip(buf, l1, e)
+        for j in range(nbytes):
+            b1 = _token_end(buf, p, e)
+            value = _number(buf, p, b1, base)
+            if value < 0 or value > 255:
+                return k, remote, error_frames, other, 6, line, start
+            data[k, j] = value
+            p = _skip(buf, b1, e)
+        time_s[k] = stamp
+        bus[k] = channel
+        frame_id[k] = ident
+        is_ext[k] = extended
+        is_fd[k] = False
+        length[k] = nbytes
+        k += 1
+        pos = nxt
+    return k, remote, error_frames, other, 0, line, n
+
+
+def _header(raw: bytes) -> tuple[int, bool, float | None, str | None]:
+    """(number base, relative timestamps, start time [s since epoch] or None, date text)."""
+    head = raw[:4096].decode("latin-1")
+    base_match = re.search(r"^\s*base\s+(hex|dec)(?:\s+timestamps\s+(absolute|relative))?", head, re.I | re.M)
+    base = 10 if base_match and base_match.group(1).lower() == "dec" else 16
+    relative = bool(base_match and (base_match.group(2) or "").lower() == "relative")
+    date_match = re.search(r"^\s*date\s+(.+)$", head, re.I | re.M)
+    date_text = date_match.group(1).strip() if date_match else None
+    return base, relative, _parse_date(date_text) if date_text else None, date_text
+
+
+def _parse_date(text: str) -> float | None:
+    """Epoch seconds of an ASC date like 'Sam Sep 30 15:06:13.191 2017' or '... 04:09:35.000 pm 2014'."""
+    text = raw_text = text.encode("latin-1").decode("utf-8", "replace")
+    match = re.search(
+        r"(?P<month>[^\W\d_]{3,4})\w*\s+(?P<day>\d{1,2})\s+(?P<h>\d{1,2}):(?P<m>\d{2}):(?P<s>\d{2})(?:[.,](?P<ms>\d+))?"
+        r"(?:\s*(?P<ampm>[ap]\.?m\.?))?\s+(?P<year>\d{4})",
+        text,
+        re.I,
+    )
+    if not match:
+        warnings.warn(f"ASC date {raw_text!r} not understood; start_time unknown", stacklevel=3)
+        return None
+    month = _MONTHS.get(match["month"][:3].lower())
+    if month is None:
+        return None
+    hour = int(match["h"])
+    if match["ampm"]:
+        pm = match["ampm"][0].lower() == "p"
+        hour = hour % 12 + (12 if pm else 0)
+    seconds = calendar.timegm((int(match["year"]), month, int(match["day"]), hour, int(match["m"]), int(match["s"])))
+    fraction = float("0." + match["ms"]) if match["ms"] else 0.0
+    return seconds + fraction
+
+
+def read_asc(
+    path: str | Path,
+    *,
+    on_backwards: str = "error",
+    allow_truncated: bool = False,
+    duplicates: str = "keep",
+) -> Frames:
+    """All data frames of a Vector ASC log; see the module docstring."""
+    path = Path(path)
+    check_options(on_backwards, duplicates)
+    raw = read_input(path, "Vector ASC")
+    base, relative, start_time, date_text = _header(raw)
+    buf = np.frombuffer(raw, np.uint8)
+    capacity = int(np.count_nonzero(buf == 10)) + 1
+    width = 64 if re.search(rb"^\s*\d+[.,]\d*\s+canfd", raw, re.I | re.M) else 8
+    time_s = np.empty(capacity, np.float64)
+    bus = np.empty(capacity, np.int16)
+    frame_id = np.empty(capacity, np.uint32)
+    is_ext = np.empty(capacity, np.bool_)
+    is_fd = np.empty(capacity, np.bool_)
+    length = np.empty(capacity, np.uint8)
+    data = np.zeros((capacity, width), np.uint8)
+    count, remote, error_frames, other, code, line, line_start = _parse(
+        buf, base, relative, _KEYWORD_BYTES, _KEYWORD_OFFSETS, _DLC_TO_LENGTH,
+        time_s, bus, frame_id, is_ext, is_fd, length, data,
+    )  # fmt: skip
+    metadata: dict = {
+        "format": "asc",
+        "remote_frames_skipped": int(remote),
+        "error_frames_skipped": int(error_frames),
+        "other_events_skipped": int(other),
+        "base": "dec" if base == 10 else "hex",
+        "timestamps": "relative" if relative else "absolute",
+        "date": date_text,
+    }
+    if code:
+        message = f"{path}: line {line} (byte {line_start}): {_EXPECTED[code]}; found {line_text(raw, line_start)!r}"
+        rest = raw.find(b"\n", line_start)
+        last_line = rest < 0 or not re.sub(rb"(?im)^\s*end\s+triggerblock\s*$", b"", raw[rest:]).strip()
+        if not (allow_truncated and last_line):
+            if last_line:
+                message += " (a half-written last line: read with allow_truncated=True to drop it)"
+            raise LogFormatError(message)
+        metadata["truncated"] = {"line": int(line), "byte_offset": int(line_start), "dropped_lines": 1}
+        warnings.warn(f"{message}; dropped the half-written last line", stacklevel=2)
+    sl = slice(0, count)
+    frames = Frames(
+        time_s=time_s[sl].copy(),
+        bus=bus[sl].copy(),
+        frame_id=frame_id[sl].copy(),
+        is_extended=is_ext[sl].copy(),
+        is_fd=is_fd[sl].copy(),
+        length=length[sl].copy(),
+        data=data[sl].copy(),
+        start_time=start_time,
+        source=str(path),
+        metadata=metadata,
+    )
+    return finish(frames, path, on_backwards, duplicates)

@@ -1,0 +1,185 @@
+"""The report as a person sees it: rendered by headless Chromium from disk, with no network.
+
+A test-only copy of the page gets a small script (the report itself has none) that, after the load
+event, records for every <img> whether it decoded (``complete`` and ``naturalWidth > 0``), any
+script error, and writes that as JSON into the DOM; ``--dump-dom`` returns the DOM after the page
+ran.  Oracles: the browser's own image decoder and layout, and the JSON numbers the table was made
+from.  A corrupt image is rendered too, to show the check can fail."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.image as mpimg
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipelines.report import HtmlReport
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (.ci/run installs it)")
+
+_PROBE = """
+<script>
+window.__errors = [];
+window.addEventListener('error', function (e) { window.__errors.push(String(e.message || e)); });
+window.addEventListener('load', function () {
+  var images = Array.prototype.map.call(document.images, function (img) {
+    return {id: img.parentElement.id, complete: img.complete, naturalWidth: img.naturalWidth,
+            naturalHeight: img.naturalHeight};
+  });
+  var out = document.createElement('pre');
+  out.id = 'browser-probe';
+  out.textContent = JSON.stringify({images: images, errors: window.__errors});
+  document.body.appendChild(out);
+});
+</script>
+"""
+
+
+def _chromium(*args: str, user_data_dir: Path) -> subprocess.CompletedProcess[str]:
+    command = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+               "--disable-extensions", "--disable-dev-shm-usage", f"--user-data-dir={user_data_dir}",
+               "--virtual-time-budget=10000", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+
+
+class _DomReader(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.probe_text: list[str] = []
+        self.tables: dict[str, list[list[str]]] = {}
+        self._in_probe = False
+        self._table: str | None = None
+        self._cell: list[str] | None = None
+
+    def handle_starttag(self, tag, attrs):
+        attributes = dict(attrs)
+        if tag == "pre" and attributes.get("id") == "browser-probe":
+            self._in_probe = True
+        elif tag == "table":
+            self._table = attributes.get("id", "")
+            self.tables[self._table] = []
+        elif tag == "tr" and self._table is not None:
+            self.tables[self._table].append([])
+        elif tag in ("td", "th") and self._table is not None:
+            self._cell = []
+
+    def handle_endtag(self, tag):
+        if tag == "pre":
+            self._in_probe = False
+        elif tag in ("td", "th") and self._cell is not None:
+            self.tables[self._table][-1].append("".join(self._cell))
+            self._cell = None
+        elif tag == "table":
+            self._table = None
+
+    def handle_data(self, data):
+        if self._in_probe:
+            self.probe_text.append(data)
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def _render(page_html: str, tmp_path: Path, name: str) -> tuple[dict, dict[str, list[list[str]]], str]:
+    """Load ``page_html`` (with the probe) from disk; return the probe's JSON, the tables, stderr."""
+    probed = tmp_path / f"{name}.probe.html"
+    probed.write_text(page_html.replace("</body>", _PROBE + "</body>"), encoding="utf-8")
+    result = _chromium("--enable-logging=stderr", "--v=0", "--dump-dom", probed.as_uri(),
+                       user_data_dir=tmp_path / f"profile-{name}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    reader = _DomReader()
+    reader.feed(result.stdout)
+    assert reader.probe_text, f"the probe did not run; stderr: {result.stderr[-2000:]}"
+    return json.loads("".join(reader.probe_text)), reader.tables, result.stderr
+
+
+def _console_errors(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if "CONSOLE" in line and ("Error" in line or "error" in line)]
+
+
+@pytest.fixture(scope="module")
+def report_and_json() -> tuple[HtmlReport, list[dict]]:
+    """A report laid out as the demo's: a Table 2 built from JSON rows, visible and collapsed figures."""
+    rows = [  # the JSON rows the table is made from (the shape of `pipelines replay --json` table rows)
+        {"total_mass_kg": 1810.0, "extra_load_kg": 0.0, "n_tests": 4, "estimate_avg_kg": 1823.4567,
+         "avg_error_pct": 0.7436, "min_abs_error_pct": 0.1234, "max_abs_error_pct": 2.9876},
+        {"total_mass_kg": 2310.0, "extra_load_kg": 500.0, "n_tests": 4, "estimate_avg_kg": 2301.1111,
+         "avg_error_pct": -0.3848, "min_abs_error_pct": 0.0567, "max_abs_error_pct": 1.5},
+    ]
+    json_text = json.dumps(rows)
+    report = HtmlReport("Demo report", header={"manifest.csv sha256": "0f" * 32, "code version": "0.1.0"})
+    report.add_heading("Table 2")
+    report.add_table(pd.DataFrame(json.loads(json_text)), caption="Table 2", float_format=".2f")
+    time_s = np.linspace(0.0, 10.0, 200)
+    for index, visible in enumerate((True, False, False)):
+        fig, ax = plt.subplots(figsize=(4, 2.5))
+        ax.plot(time_s, 1800 + 20 * np.sin(time_s + index))
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("mass [kg]")
+        if visible:
+            report.add_figure(fig, caption="calibration")
+        else:
+            with report.details(f"log {index}"):
+                report.add_figure(fig, caption=f"Fig. 3 style, log {index}")
+    return report, json.loads(json_text)
+
+
+def test_every_figure_loads_and_no_script_error(report_and_json, tmp_path):
+    report, _ = report_and_json
+    probe, _, stderr = _render(report.to_html(), tmp_path, "report")
+    assert len(probe["images"]) == report.n_figures == 3
+    for image in probe["images"]:
+        # the browser decoded it: a broken image has naturalWidth 0
+        assert image["complete"] and image["naturalWidth"] > 0 and image["naturalHeight"] > 0, image
+    assert probe["errors"] == []
+    assert _console_errors(stderr) == []
+
+
+def test_tables_show_the_json_numbers(report_and_json, tmp_path):
+    report, rows = report_and_json
+    _, tables, _ = _render(report.to_html(), tmp_path, "tables")
+    header, *body = tables["table-1"]
+    assert len(body) == len(rows)
+    for cells, row in zip(body, rows, strict=True):
+        shown = dict(zip(header, cells, strict=True))
+        for key, value in row.items():
+            # shown with 2 decimals (float_format=".2f"): within half a unit of the last digit
+            assert math.isclose(float(shown[key]), value, abs_tol=0.005 + 1e-12), (key, shown[key], value)
+
+
+def test_a_broken_image_is_detected(tmp_path):
+    report = HtmlReport("broken")
+    png_header_only = b"\x89PNG\r\n\x1a\n" + b"\x00\x00\x00\rIHDR" + b"\x00\x00\x00\x10" * 2 + b"\x08\x02"
+    report.add_figure(png_header_only, caption="truncated PNG")
+    faulty_script = "<script>window.addEventListener('load', function () { undefinedFunction(); });</script>"
+    page = report.to_html().replace("</body>", faulty_script + "</body>")
+    probe, _, stderr = _render(page, tmp_path, "broken")
+    # the checks above can fail: a broken image and a script error are both seen
+    assert probe["images"][0]["naturalWidth"] == 0
+    assert any("undefinedFunction" in line for line in _console_errors(stderr)), stderr[-2000:]
+
+
+def test_screenshot_shows_the_page(report_and_json, tmp_path):
+    report, _ = report_and_json
+    page = tmp_path / "report.html"
+    page.write_text(report.to_html(), encoding="utf-8")
+    screenshot = tmp_path / "report.png"
+    result = _chromium(f"--screenshot={screenshot}", "--window-size=1200,1600", page.as_uri(),
+                       user_data_dir=tmp_path / "profile-shot")
+    assert result.returncode == 0 and screenshot.is_file(), result.stderr[-2000:]
+    pixels = mpimg.imread(screenshot)
+    assert pixels.shape[:2] == (1600, 1200)
+    # something is drawn: a blank page is one colour
+    assert float(pixels[..., :3].std()) > 0.02

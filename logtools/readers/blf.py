@@ -1,0 +1,307 @@
+"""Vector Binary Logging Format (``.blf``).
+
+Layout (after python-can's ``can/io/blf.py`` and Toby Lorenz' vector_blf): a 144-byte ``LOGG``
+file header (file size, uncompressed size, object count, start/stop time as SYSTEMTIME), then
+``LOBJ`` objects.  At the top level these are LOG_CONTAINERs (type 10) holding zlib-compressed
+(method 2) or stored (method 0) bytes; the decompressed containers concatenated form one stream
+of ``LOBJ`` objects, and an object may be split across two containers.  Objects read:
+
+- CAN_MESSAGE (1) and CAN_MESSAGE2 (86): channel u16, flags u8 (0x80 remote), dlc u8, id u32
+  (bit 31 extended), 8 data bytes;
+- CAN_FD_MESSAGE (100): channel, flags, dlc, id, frame length, bit count, FD flags u8 (0x1 EDL),
+  valid bytes u8, 64 data bytes;
+- CAN_FD_MESSAGE_64 (101): channel u8, dlc, valid bytes, tx count, id u32, frame length, flags
+  u32 (0x1000 EDL, 0x10 remote), ..., ext data offset u8, crc, then the data;
+- CAN_ERROR_EXT (73): error frames, skipped and counted; other object types are counted.
+
+Object timestamps are in 10 µs or 1 ns units (object flags 1 or 2) from the header's start
+time: ``time_s`` is that offset, ``start_time`` the header's start (UTC).  Bus = the channel
+number as stored (Vector channels start at 1; python-can subtracts 1).
+
+The containers are decompressed with zlib in Python (a few hundred per million frames); the
+object walk is a compiled numba loop.  Damage is an error naming the byte offset and how many
+objects were read: a container running past the end of the file, a zlib stream that does not
+decompress, a missing ``LOBJ`` signature, an object cut off at the end, fewer objects than the
+header states.  ``allow_truncated=True`` keeps the objects read before the damage.
+"""
+
+from __future__ import annotations
+
+import calendar
+import struct
+import warnings
+import zlib
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from logtools.errors import LogFormatError
+from logtools.frames import Frames
+from logtools.readers._common import check_options, finish, read_input
+
+_FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
+_OBJECT_HEADER = struct.Struct("<4sHHLL")
+_CONTAINER_HEADER = struct.Struct("<H6xL4x")
+LOG_CONTAINER = 10
+
+
+@numba.njit(cache=True, inline="always")
+def _u16(buf, p):
+    return np.int64(buf[p]) | (np.int64(buf[p + 1]) << 8)
+
+
+@numba.njit(cache=True, inline="always")
+def _u32(buf, p):
+    return _u16(buf, p) | (_u16(buf, p + 2) << 16)
+
+
+@numba.njit(cache=True, inline="always")
+def _u64(buf, p):
+    return np.uint64(_u32(buf, p)) | (np.uint64(_u32(buf, p + 4)) << np.uint64(32))
+
+
+@numba.njit(cache=True, inline="always")
+def _find_lobj(buf, pos, n):
+    """Next 'LOBJ' within the 8 bytes of padding python-can and Vector allow; -1 if absent."""
+    for q in range(pos, min(pos + 8, n - 3)):
+        if buf[q] == 76 and buf[q + 1] == 79 and buf[q + 2] == 66 and buf[q + 3] == 74:
+            return q
+    return -1
+
+
+@numba.njit(cache=True)
+def _walk(buf, fill, time_s, bus, frame_id, is_ext, is_fd, length, data):
+    """One pass over the object stream; with fill=False only counts and detects CAN FD.
+
+    Returns (frames, objects, remote, error frames, other objects, has_fd, status, offset):
+    status 0 ok, 1 missing signature at offset, 2 object cut off at offset, 3 bad header at offset.
+    """
+    n = buf.size
+    pos = 0
+    k = 0
+    objects = 0
+    remote = 0
+    error_frames = 0
+    other = 0
+    has_fd = False
+    width = data.shape[1]
+    while True:
+        if pos >= n:
+            break
+        q = _find_lobj(buf, pos, n)
+        if q < 0:
+            # Only zero padding may follow the last object.
+            for r in range(pos, n):
+                if buf[r] != 0:
+                    return k, objects, remote, error_frames, other, has_fd, 1, pos
+            break
+        pos = q
+        if pos + 16 > n:
+            return k, objects, remote, error_frames, other, has_fd, 2, pos
+        header_size = _u16(buf, pos + 4)
+        header_version = _u16(buf, pos + 6)
+        obj_size = _u32(buf, pos + 8)
+        obj_type = _u32(buf, pos + 12)
+        if obj_size < 16:
+            return k, objects, remote, error_frames, other, has_fd, 3, pos
+        if pos + obj_size > n:
+            return k, objects, remote, error_frames, other, has_fd, 2, pos
+        nxt = pos + obj_size
+        objects += 1
+        if header_version == 1:
+            body = pos + 32
+        elif header_version == 2:
+            body = pos + 40
+        else:
+            other += 1
+            pos = nxt
+            continue
+        if obj_type == 1 or obj_type == 86 or obj_type == 100 or obj_type == 101:
+            stamp_flags = _u32(buf, pos + 16)
+            stamp = _u64(buf, pos + 24)
+            scale = 1e-5 if stamp_flags == 1 else 1e-9
+            if obj_type == 1 or obj_type == 86:
+                if body + 16 > nxt:
+                    return k, objects, remote, error_frames, other, has_fd, 3, pos
+                if buf[body + 2] & 0x80:
+                    remote += 1
+                    pos = nxt
+                    continue
+                if fill:
+                    nbytes = min(np.int64(buf[body + 3]), 8)
+                    ident = _u32(buf, body + 4)
+                    for j in range(nbytes):
+                        data[k, j] = buf[body + 8 + j]
+                    channel = _u16(buf, body)
+                    fd_frame = False
+            elif obj_type == 100:
+                if body + 84 > nxt:
+                    return k, objects, remote, error_frames, other, has_fd, 3, pos
+                if buf[body + 2] & 0x80:
+                    remote += 1
+                    pos = nxt
+                    continue
+                has_fd = True
+                if fill:
+                    nbytes = min(np.int64(buf[body + 14]), 64, width)
+                    ident = _u32(buf, body + 4)
+                    for j in range(nbytes):
+                        data[k, j] = buf[body + 20 + j]
+                    channel = _u16(buf, body)
+                    fd_frame = (buf[body + 13] & 1) != 0
+            else:
+                if body + 40 > nxt:
+                    return k, objects, remote, error_frames, other, has_fd, 3, pos
+                flags = _u32(buf, body + 12)
+                if flags & 0x10:
+                    remote += 1
+                    pos = nxt
+                    continue
+                has_fd = True
+                if fill:
+                    valid = min(np.int64(buf[body + 2]), 64, width)
+                    ext_offset = np.int64(buf[body + 35])
+                    # Issue 1905: valid bytes may exceed the data stored; pad with zeros as CANoe does.
+                    available = (ext_offset if ext_offset else obj_size) - header_size - 40
+                    stored = max(min(valid, available), 0)
+                    for j in range(stored):
+                        data[k, j] = buf[body + 40 + j]
+                    nbytes = valid
+                    ident = _u32(buf, body + 4)
+                    channel = np.int64(buf[body])
+                    fd_frame = (flags & 0x1000) != 0
+            if fill:
+                time_s[k] = stamp * scale
+                bus[k] = channel
+                frame_id[k] = ident & 0x1FFFFFFF
+                is_ext[k] = (ident & 0x80000000) != 0
+                is_fd[k] = fd_frame
+                length[k] = nbytes
+            k += 1
+        elif obj_type == 73:
+            error_frames += 1
+        else:
+            other += 1
+        pos = nxt
+    return k, objects, remote, error_frames, other, has_fd, 0, pos
+
+
+def _systemtime(values: tuple[int, ...]) -> float | None:
+    year, month, _weekday, day, hour, minute, second, millis = values
+    if year < 1970 or not 1 <= month <= 12 or not 1 <= day <= 31:
+        return None
+    return calendar.timegm((year, month, day, hour, minute, second)) + millis / 1000.0
+
+
+def read_blf(
+    path: str | Path,
+    *,
+    on_backwards: str = "error",
+    allow_truncated: bool = False,
+    duplicates: str = "keep",
+) -> Frames:
+    """All CAN and CAN FD data frames of a BLF file; see the module docstring."""
+    path = Path(path)
+    check_options(on_backwards, duplicates)
+    raw = read_input(path, "Vector BLF", binary_magic=b"LOGG")
+    if len(raw) < _FILE_HEADER.size:
+        raise LogFormatError(f"{path}: byte {len(raw)}: file ends inside the {_FILE_HEADER.size}-byte BLF header")
+    header = _FILE_HEADER.unpack_from(raw)
+    header_size, stated_file_size, stated_objects = header[1], header[10], header[12]
+    start_time = _systemtime(header[14:22])
+    pieces: list[bytes] = []
+    container_offsets: list[int] = []  # file byte offset of each container
+    stream_offsets: list[int] = [0]  # offset of each container's bytes in the stream
+    damage: tuple[int, str] | None = None
+    pos = header_size
+    size = len(raw)
+    while pos < size:
+        if raw[pos : pos + 4] != b"LOBJ":
+            if not raw[pos:].strip(b"\x00"):
+                break  # zero padding at the end
+            damage = (pos, f"expected an object signature 'LOBJ', found {raw[pos : pos + 4]!r}")
+            break
+        if pos + _OBJECT_HEADER.size > size:
+            damage = (pos, "file ends inside an object header")
+            break
+        _, _, _, obj_size, obj_type = _OBJECT_HEADER.unpack_from(raw, pos)
+        if obj_size < _OBJECT_HEADER.size:
+            damage = (pos, f"object size {obj_size} is smaller than its header")
+            break
+        if pos + obj_size > size:
+            damage = (pos, f"container of {obj_size} bytes runs past the end of the file ({size - pos} bytes left)")
+            break
+        if obj_type == LOG_CONTAINER:
+            method, uncompressed = _CONTAINER_HEADER.unpack_from(raw, pos + _OBJECT_HEADER.size)
+            body = raw[pos + _OBJECT_HEADER.size + _CONTAINER_HEADER.size : pos + obj_size]
+            if method == 2:
+                try:
+                    content = zlib.decompress(body)
+                except zlib.error as exc:
+                    damage = (pos, f"container does not decompress ({exc})")
+                    break
+            elif method == 0:
+                content = body
+            else:
+                damage = (pos, f"unknown container compression method {method} (expected 0 or 2)")
+                break
+            if uncompressed and len(content) != uncompressed:
+                damage = (pos, f"container holds {len(content)} bytes, its header states {uncompressed}")
+                break
+            pieces.append(content)
+            container_offsets.append(pos)
+            stream_offsets.append(stream_offsets[-1] + len(content))
+        pos += obj_size + obj_size % 4
+    stream = np.frombuffer(b"".join(pieces), np.uint8)
+    empty = np.zeros(0, np.int64)
+    count, objects, _, _, _, has_fd, status, offset = _walk(
+        stream, False, np.zeros(0), empty.astype(np.int16), empty.astype(np.uint32),
+        empty.astype(bool), empty.astype(bool), empty.astype(np.uint8), np.zeros((0, 8), np.uint8),
+    )  # fmt: skip
+    if status and damage is None:
+        index = int(np.searchsorted(stream_offsets, offset, side="right")) - 1
+        what = {1: "expected an object signature 'LOBJ'", 2: "object cut off by the end of the data", 3: "object smaller than its CAN record"}[status]
+        damage = (container_offsets[min(index, len(container_offsets) - 1)], f"{what} at byte {offset - stream_offsets[index]} of the container's content")
+    if damage is None and stated_objects and objects < stated_objects:
+        damage = (pos, f"the header states {stated_objects} objects, the file holds {objects}")
+    if damage is None and stated_file_size and size < stated_file_size:
+        damage = (size, f"the header states {stated_file_size} bytes, the file has {size}")
+    width = 64 if has_fd else 8
+    time_s = np.empty(count, np.float64)
+    bus = np.empty(count, np.int16)
+    frame_id = np.empty(count, np.uint32)
+    is_ext = np.empty(count, np.bool_)
+    is_fd = np.empty(count, np.bool_)
+    length = np.empty(count, np.uint8)
+    data = np.zeros((count, width), np.uint8)
+    filled, objects, remote, error_frames, other, _, _, _ = _walk(
+        stream, True, time_s, bus, frame_id, is_ext, is_fd, length, data
+    )
+    metadata: dict = {
+        "format": "blf",
+        "remote_frames_skipped": int(remote),
+        "error_frames_skipped": int(error_frames),
+        "other_objects_skipped": int(other),
+        "objects_read": int(objects),
+    }
+    if damage is not None:
+        offset, what = damage
+        message = (
+            f"{path}: byte {offset}: {what}; {objects} objects ({filled} frames) read before it"
+        )
+        if not allow_truncated:
+            raise LogFormatError(message + " (read with allow_truncated=True to keep them)")
+        metadata["truncated"] = {
+            "byte_offset": int(offset),
+            "objects_read": int(objects),
+            "frames_read": int(filled),
+            "objects_stated": int(stated_objects),
+            "bytes_dropped": int(size - offset),
+        }
+        warnings.warn(f"{message}; kept them, dropped {size - offset} bytes", stacklevel=2)
+    frames = Frames(
+        time_s=time_s, bus=bus, frame_id=frame_id, is_extended=is_ext, is_fd=is_fd, length=length,
+        data=data, start_time=start_time, source=str(path), metadata=metadata,
+    )  # fmt: skip
+    return finish(frames, path, on_backwards, duplicates)

@@ -34,7 +34,7 @@ def _systemtime(stamp: float) -> tuple[int, ...]:
     if stamp <= 0:
         return (0,) * 8
     parts = time.gmtime(int(stamp))
-    millis = int(round((stamp - int(stamp)) * 1000)) % 1000
+    millis = round((stamp - int(stamp)) * 1000) % 1000
     return (parts.tm_year, parts.tm_mon, (parts.tm_wday + 1) % 7, parts.tm_mday, parts.tm_hour, parts.tm_min, parts.tm_sec, millis)
 
 

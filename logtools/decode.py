@@ -1,0 +1,317 @@
+"""Vectorised CAN decoding: all frames of one message at once, one numpy pass per signal.
+
+cantools supplies the definitions only (bit layout, scaling, multiplexing); the bits are
+extracted here for every frame of a message together:
+
+- frames are grouped by (frame ID, extended flag) with one stable argsort;
+- for payloads up to 8 bytes the payload is read as one 64-bit word (little-endian for Intel
+  signals, big-endian for Motorola ones) and a signal is ``(word >> shift) & mask``;
+- for CAN FD payloads (up to 64 bytes) each signal is assembled from the bytes it spans;
+- signed signals are sign-extended (two's complement), float signals reinterpret the raw bits
+  (IEEE 754 binary32/binary64), then ``physical = raw * scale + offset`` as cantools does;
+- a multiplexed signal is decoded on the rows where its multiplexer (itself possibly
+  multiplexed) selects it and is NaN elsewhere.
+
+Values equal cantools' ``decode_message(..., decode_choices=False, scaling=True)``: signals
+with scale 1 and offset 0 stay integers (uint64/int64, exact even above 2**53) unless NaN is
+needed (multiplexed or truncated frames), then float64.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from cantools.database import Database
+from cantools.database.can import Message, Signal
+
+from logtools.frames import Frames
+
+_EXTENDED_KEY = np.uint64(1) << np.uint64(32)
+
+
+@dataclass
+class DecodeReport:
+    """What :func:`decode` did not decode, and why.
+
+    Attributes:
+        n_frames: frames considered (after the bus filter).
+        n_decoded: frames of a message the DBC defines.
+        unknown_frames: (frame ID, extended) -> number of frames the DBC has no message for.
+        short_frames: message name -> frames shorter than the DBC's message length (signals that
+            do not fit in the received bytes are NaN in those rows).
+        unselected_multiplexer: message name -> frames whose multiplexer value selects no
+            signal group the DBC defines.
+    """
+
+    n_frames: int = 0
+    n_decoded: int = 0
+    unknown_frames: dict[tuple[int, bool], int] = field(default_factory=dict)
+    short_frames: dict[str, int] = field(default_factory=dict)
+    unselected_multiplexer: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def n_unknown(self) -> int:
+        return sum(self.unknown_frames.values())
+
+    def summary(self) -> str:
+        parts = [f"{self.n_decoded} of {self.n_frames} frames decoded"]
+        if self.unknown_frames:
+            parts.append(f"{self.n_unknown} frames of {len(self.unknown_frames)} IDs the DBC lacks")
+        if self.short_frames:
+            parts.append(f"{sum(self.short_frames.values())} frames shorter than their DBC length")
+        return "; ".join(parts)
+
+
+class DecodedMessages(dict):
+    """``dict`` message name -> DataFrame, with the :class:`DecodeReport` as ``.report``."""
+
+    report: DecodeReport
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Where a signal's bits are: per byte of the payload, the shift to apply (see _byte_shifts)."""
+
+    first_byte: int
+    shifts: tuple[int, ...]  # shift of byte first_byte + k into the raw value (negative: right)
+    word_shift: int  # shift of the 64-bit word (LE or BE) for 8-byte payloads; -1 if it does not fit
+    bytes_needed: int
+
+
+def signal_layout(signal: Signal) -> _Layout:
+    """Bit positions of ``signal`` as per-byte shifts (cantools' start-bit convention).
+
+    Intel (little_endian): bit k of the payload is bit k % 8 of byte k // 8; the signal's LSB is
+    ``signal.start``.  Motorola (big_endian): cantools' ``start`` is the MSB in the DBC's
+    sawtooth numbering; in the big-endian bit stream (stream position 0 = MSB of byte 0) it is
+    at ``8 * (start // 8) + 7 - start % 8`` and the signal runs to higher stream positions.
+    """
+    length = signal.length
+    if signal.byte_order == "little_endian":
+        low = signal.start
+        high = low + length - 1
+        first, last = low // 8, high // 8
+        # Byte b holds payload bits 8b..8b+7, i.e. signal bits 8b - low ...
+        shifts = tuple(8 * b - low for b in range(first, last + 1))
+        word_shift = low if high < 64 else -1
+    else:
+        msb_stream = 8 * (signal.start // 8) + 7 - signal.start % 8
+        lsb_stream = msb_stream + length - 1
+        first, last = msb_stream // 8, lsb_stream // 8
+        # Byte b's LSB sits at stream position 8b + 7, weight 2**(lsb_stream - 8b - 7).
+        shifts = tuple(lsb_stream - 8 * b - 7 for b in range(first, last + 1))
+        word_shift = 63 - lsb_stream if lsb_stream < 64 else -1
+    return _Layout(first, shifts, word_shift, last + 1)
+
+
+def _mask(length: int) -> np.uint64:
+    return np.uint64(0xFFFFFFFFFFFFFFFF) if length >= 64 else np.uint64((1 << length) - 1)
+
+
+def _raw_values(signal: Signal, layout: _Layout, data: np.ndarray, words: dict[str, np.ndarray] | None) -> np.ndarray:
+    mask = _mask(signal.length)
+    if words is not None and layout.word_shift >= 0:
+        word = words["little_endian" if signal.byte_order == "little_endian" else "big_endian"]
+        return (word >> np.uint64(layout.word_shift)) & mask
+    raw = np.zeros(data.shape[0], np.uint64)
+    for offset, shift in enumerate(layout.shifts):
+        if shift >= 64 or shift <= -8:
+            continue
+        column = data[:, layout.first_byte + offset].astype(np.uint64)
+        raw |= column << np.uint64(shift) if shift >= 0 else column >> np.uint64(-shift)
+    return raw & mask
+
+
+def _to_number(signal: Signal, raw: np.ndarray) -> np.ndarray:
+    """Raw bits -> the raw number (signed, float) cantools would compute before scaling."""
+    length = signal.length
+    if signal.is_float:
+        if length == 32:
+            return raw.astype(np.uint32).view(np.float32).astype(np.float64)
+        if length == 64:
+            return raw.view(np.float64)
+        raise ValueError(f"float signal {signal.name} has length {length}, expected 32 or 64")
+    if signal.is_signed:
+        if length == 64:
+            return raw.view(np.int64)
+        sign = (raw >> np.uint64(length - 1)) & np.uint64(1)
+        # Two's complement: subtract 2**length where the sign bit is set.
+        return raw.astype(np.int64) - (sign.astype(np.int64) << np.int64(length))
+    return raw
+
+
+def _physical(signal: Signal, number: np.ndarray) -> np.ndarray:
+    """raw * scale + offset, integer-valued like cantools when scale and offset are integers."""
+    scale, offset = signal.scale, signal.offset
+    if not signal.is_float and float(scale).is_integer() and float(offset).is_integer():
+        if scale == 1 and offset == 0:
+            return number
+        if signal.length < 53:  # the product stays exact in int64
+            return number.astype(np.int64) * np.int64(int(scale)) + np.int64(int(offset))
+    return number.astype(np.float64) * float(scale) + float(offset)
+
+
+def _words(data: np.ndarray) -> dict[str, np.ndarray]:
+    block = np.ascontiguousarray(data[:, :8])
+    return {
+        "little_endian": block.view("<u8").reshape(-1).astype(np.uint64, copy=False),
+        "big_endian": block.view(">u8").reshape(-1).astype(np.uint64),
+    }
+
+
+def decode_message_frames(
+    message: Message,
+    data: np.ndarray,
+    lengths: np.ndarray,
+    report: DecodeReport | None = None,
+    choices: bool = False,
+) -> dict[str, np.ndarray]:
+    """Decode every row of ``data`` as ``message``: signal name -> array of physical values."""
+    n = data.shape[0]
+    if data.shape[1] < message.length:
+        data = np.pad(data, ((0, 0), (0, message.length - data.shape[1])))
+    words = _words(data) if data.shape[1] >= 8 and message.length <= 8 else None
+    raw_by_name: dict[str, np.ndarray] = {}
+    valid_by_name: dict[str, np.ndarray | None] = {}
+    values: dict[str, np.ndarray] = {}
+    short_any = np.zeros(n, bool)
+    signals = list(message.signals)
+    by_name = {signal.name: signal for signal in signals}
+
+    def valid_rows(signal: Signal) -> np.ndarray | None:
+        """Rows where the signal is present (None: all rows)."""
+        if signal.name in valid_by_name:
+            return valid_by_name[signal.name]
+        layout = signal_layout(signal)
+        valid: np.ndarray | None = None
+        if layout.bytes_needed > 0 and np.any(lengths < layout.bytes_needed):
+            valid = lengths >= layout.bytes_needed
+        if signal.multiplexer_signal is not None:
+            selector = by_name[signal.multiplexer_signal]
+            selector_raw = raw_of(selector)
+            selected = np.isin(selector_raw, np.asarray(signal.multiplexer_ids, np.uint64))
+            selector_valid = valid_rows(selector)
+            if selector_valid is not None:
+                selected &= selector_valid
+            valid = selected if valid is None else valid & selected
+        valid_by_name[signal.name] = valid
+        return valid
+
+    def raw_of(signal: Signal) -> np.ndarray:
+        if signal.name not in raw_by_name:
+            raw_by_name[signal.name] = _raw_values(signal, signal_layout(signal), data, words)
+        return raw_by_name[signal.name]
+
+    for signal in signals:
+        raw = raw_of(signal)
+        physical = _physical(signal, _to_number(signal, raw))
+        valid = valid_rows(signal)
+        if valid is not None and not valid.all():
+            if signal.multiplexer_signal is None:
+                short_any |= ~valid
+            if physical.dtype.kind in "iu":
+                physical = physical.astype(np.float64)
+            else:
+                physical = physical.copy()
+            physical[~valid] = np.nan
+        if choices and signal.choices:
+            labels = {int(key): str(value) for key, value in signal.choices.items()}
+            physical = pd.Series(physical).map(lambda v, labels=labels: labels.get(int(v), v) if v == v else v).to_numpy()
+        values[signal.name] = physical
+
+    if report is not None:
+        short = np.count_nonzero(lengths < message.length)
+        if short:
+            report.short_frames[message.name] = report.short_frames.get(message.name, 0) + int(short)
+        unselected = _count_unselected(message, raw_by_name, valid_by_name, n)
+        if unselected:
+            report.unselected_multiplexer[message.name] = report.unselected_multiplexer.get(message.name, 0) + unselected
+    return values
+
+
+def _count_unselected(message: Message, raw_by_name: dict, valid_by_name: dict, n: int) -> int:
+    """Frames whose top-level multiplexer value selects no defined signal group."""
+    count = 0
+    for signal in message.signals:
+        if signal.is_multiplexer and signal.multiplexer_signal is None:
+            known = sorted({i for s in message.signals if s.multiplexer_signal == signal.name for i in s.multiplexer_ids})
+            count += int(np.count_nonzero(~np.isin(raw_by_name[signal.name], np.asarray(known, np.uint64))))
+    return count
+
+
+def _bus_mask(frames: Frames, bus: int | Iterable[int] | None) -> np.ndarray | None:
+    if bus is None:
+        return None
+    buses = [bus] if isinstance(bus, (int, np.integer)) else list(bus)
+    return np.isin(frames.bus, np.asarray(buses, frames.bus.dtype))
+
+
+def decode(
+    frames: Frames,
+    dbc: Database,
+    bus: int | Iterable[int] | None = None,
+    choices: bool = False,
+    messages: Iterable[str] | None = None,
+) -> DecodedMessages:
+    """Decode all frames of the messages ``dbc`` defines.
+
+    Args:
+        frames: the log's frames.
+        dbc: the message definitions (``logtools.load_dbc``).
+        bus: only frames of this bus (or these buses); None: all buses.
+        choices: replace enumerated values by their DBC labels (object columns) instead of the
+            numeric values.
+        messages: only these message names (faster when a few signals are needed).
+
+    Returns:
+        message name -> DataFrame indexed by time [s] (index name ``time_s``), one column per
+        signal in the DBC's physical units; ``.report`` is a :class:`DecodeReport`.  A message
+        with no frames in the log is absent.
+    """
+    report = DecodeReport()
+    result = DecodedMessages()
+    result.report = report
+    mask = _bus_mask(frames, bus)
+    if mask is not None:
+        frames = frames.take(mask)
+    report.n_frames = len(frames)
+    if len(frames) == 0:
+        return result
+
+    wanted = None if messages is None else set(messages)
+    keys = frames.frame_id.astype(np.uint64) | (frames.is_extended.astype(np.uint64) << np.uint64(32))
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    boundaries = np.flatnonzero(sorted_keys[1:] != sorted_keys[:-1]) + 1
+    starts = np.concatenate(([0], boundaries))
+    ends = np.concatenate((boundaries, [len(sorted_keys)]))
+
+    definitions: dict[int, Message] = {}
+    for message in dbc.messages:
+        key = int(message.frame_id) | (int(bool(message.is_extended_frame)) << 32)
+        definitions[key] = message
+
+    for start, end in zip(starts, ends, strict=True):
+        key = int(sorted_keys[start])
+        message = definitions.get(key)
+        if message is None:
+            report.unknown_frames[(key & 0xFFFFFFFF, bool(key >> 32))] = int(end - start)
+            continue
+        report.n_decoded += int(end - start)
+        if wanted is not None and message.name not in wanted:
+            continue
+        rows = order[start:end]
+        width = max(8, message.length)
+        data = frames.data[rows, : min(width, frames.data.shape[1])]
+        values = decode_message_frames(message, data, frames.length[rows], report, choices)
+        index = pd.Index(frames.time_s[rows], name="time_s")
+        result[message.name] = pd.DataFrame(values, index=index, copy=False)
+    return result
+
+
+def decode_report(frames: Frames, dbc: Database, bus: int | Iterable[int] | None = None) -> DecodeReport:
+    """The :class:`DecodeReport` of ``decode(frames, dbc, bus)`` (frames counted, none decoded)."""
+    return decode(frames, dbc, bus=bus, messages=()).report

@@ -1,0 +1,219 @@
+"""On-disk caches for campaigns: decoded canonical signals as Parquet, and the journal of
+completed logs that lets an interrupted campaign resume.
+
+Signal cache layout (Hive-style partitions, readable by pyarrow/Dask as one dataset)::
+
+    CACHE_DIR/vehicle=<vehicle>/log=<log file name>/<key>.parquet
+
+``key`` = SHA-256 over the log's bytes, the DBC's, the signal map's, the ``read_log`` options and
+the code version (package version + a hash of the logtools sources), so a re-run with new
+calibration reads the decoded signals back instead of decoding again, and any change to a log, the
+DBC, the signal map or the decoder decodes afresh.  A cached frame is the decoded one bit for bit:
+float64 values and the time index as stored, dtypes kept, ``df.attrs`` pickled into the file's
+metadata.  Files are written atomically, so concurrent workers and interruptions never leave a
+half-written entry.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import pickle
+import re
+from functools import cache
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from logtools.io import atomic_write, atomic_write_bytes, sha256_file
+
+_PACKAGE_DISTRIBUTION = "enhanced-esp"
+_ATTRS_METADATA_KEY = b"logtools.attrs.pickle"
+_PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+@cache
+def source_hash(packages: tuple[str, ...] = ("logtools",)) -> str:
+    """SHA-256 over the (relative path, bytes) of every .py/.toml/.dbc/.json file of the packages."""
+    digest = hashlib.sha256()
+    for package in packages:
+        root = _PROJECT_ROOT / package
+        for path in sorted(p for p in root.rglob("*") if p.suffix in {".py", ".toml", ".dbc", ".json"}
+                           and "__pycache__" not in p.parts):
+            digest.update(path.relative_to(_PROJECT_ROOT).as_posix().encode())
+            digest.update(b"\0")
+            digest.update(path.read_bytes())
+            digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def package_version() -> str:
+    try:
+        return metadata.version(_PACKAGE_DISTRIBUTION)
+    except metadata.PackageNotFoundError:  # running from a source tree that is not installed
+        return "0+unknown"
+
+
+def code_version(packages: tuple[str, ...] = ("logtools",)) -> str:
+    """``<package version>+<first 12 hex of the sources' hash>``, e.g. ``0.1.0+3f2a9c01b7de``."""
+    return f"{package_version()}+{source_hash(tuple(packages))[:12]}"
+
+
+def signal_cache_key(log_path: str | os.PathLike[str], dbc_path: str | os.PathLike[str],
+                     signal_map_path: str | os.PathLike[str], read_log_kwargs: dict[str, Any] | None = None,
+                     version: str | None = None) -> str:
+    """The cache key of one decoded log (hex SHA-256), see the module docstring."""
+    parts = {
+        "log": sha256_file(log_path),
+        "dbc": sha256_file(dbc_path),
+        "signal_map": sha256_file(signal_map_path),
+        "options": repr(sorted((read_log_kwargs or {}).items())),
+        "code": version if version is not None else code_version(),
+    }
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+
+
+def _partition_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text) or "_"
+
+
+def signal_cache_path(cache_dir: str | os.PathLike[str], vehicle: str, log_path: str | os.PathLike[str],
+                      key: str) -> Path:
+    return (Path(cache_dir) / f"vehicle={_partition_name(vehicle)}" / f"log={_partition_name(Path(log_path).name)}"
+            / f"{key}.parquet")
+
+
+def write_signals_parquet(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
+    """Write a canonical signal frame (index, dtypes and ``attrs`` kept exactly) atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    plain = df.copy(deep=False)
+    plain.attrs = {}  # pandas would JSON-encode attrs (tuples become lists): keep them exactly instead
+    table = pa.Table.from_pandas(plain, preserve_index=True)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                           _ATTRS_METADATA_KEY: pickle.dumps(dict(df.attrs))})
+
+    def write(stream: Any) -> None:
+        buffer = io.BytesIO()
+        pq.write_table(table, buffer, compression="zstd")
+        stream.write(buffer.getvalue())
+
+    return atomic_write(path, write)
+
+
+def read_signals_parquet(path: str | os.PathLike[str]) -> pd.DataFrame:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    df = table.to_pandas()
+    attrs = (table.schema.metadata or {}).get(_ATTRS_METADATA_KEY)
+    df.attrs = pickle.loads(attrs) if attrs is not None else {}
+    return df
+
+
+class SignalCache:
+    """Decoded canonical signals on disk; counts hits and misses (for progress and benchmarks)."""
+
+    def __init__(self, cache_dir: str | os.PathLike[str]) -> None:
+        self.cache_dir = Path(cache_dir)
+        self.hits = 0
+        self.misses = 0
+
+    def read_log(self, path: str | os.PathLike[str], dbc_path: str | os.PathLike[str],
+                 signal_map_path: str | os.PathLike[str], *, vehicle: str | None = None,
+                 **read_log_kwargs: Any) -> pd.DataFrame:
+        """``logtools.read_log(path, dbc=dbc_path, signal_map=signal_map_path, **read_log_kwargs)``,
+        from the cache when the same inputs and code were decoded before.  ``vehicle`` names the
+        partition (default: the DBC file's stem)."""
+        key = signal_cache_key(path, dbc_path, signal_map_path, read_log_kwargs)
+        target = signal_cache_path(self.cache_dir, vehicle or Path(dbc_path).stem, path, key)
+        if target.is_file():
+            try:
+                df = read_signals_parquet(target)
+            except Exception:  # a damaged entry (disk full, foreign file): decode again, replace it
+                target.unlink(missing_ok=True)
+            else:
+                self.hits += 1
+                return df
+        from logtools import read_log
+
+        df = read_log(path, dbc=dbc_path, signal_map=signal_map_path, **read_log_kwargs)
+        write_signals_parquet(df, target)
+        self.misses += 1
+        return df
+
+
+def cached_read_log(path: str | os.PathLike[str], dbc_path: str | os.PathLike[str],
+                    signal_map_path: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None,
+                    **read_log_kwargs: Any) -> pd.DataFrame:
+    """``read_log`` through the Parquet cache in ``cache_dir`` (``None``: no cache)."""
+    if cache_dir is None:
+        from logtools import read_log
+
+        return read_log(path, dbc=dbc_path, signal_map=signal_map_path, **read_log_kwargs)
+    return SignalCache(cache_dir).read_log(path, dbc_path, signal_map_path, **read_log_kwargs)
+
+
+# --- the journal of a campaign's completed logs ---------------------------------------------------
+
+class DirectoryJournal:
+    """``pipelines.fleet.Journal`` kept on disk in ``directory``: ``journal.jsonl`` (one line per
+    finished log: key, fingerprint, status, reason, seconds, result file) and ``results/*.pkl``
+    (each log's result, pickled so it comes back bit for bit).  The result file is written before
+    its line, and a line cut off by an interruption is ignored, so every entry read back is whole.
+    """
+
+    def __init__(self, directory: str | os.PathLike[str]) -> None:
+        self.directory = Path(directory)
+        self.path = self.directory / "journal.jsonl"
+
+    def _entries(self) -> dict[str, dict[str, Any]]:
+        entries: dict[str, dict[str, Any]] = {}
+        if not self.path.is_file():
+            return entries
+        for line in self.path.read_text(encoding="utf-8").splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:  # the last line of an interrupted run
+                continue
+            if isinstance(entry, dict) and "key" in entry:
+                entries[entry["key"]] = entry  # a later line for the same log wins
+        return entries
+
+    def completed(self) -> dict[str, tuple[str, Any]]:
+        done: dict[str, tuple[str, Any]] = {}
+        for key, entry in self._entries().items():
+            if entry.get("status") != "done":
+                continue
+            result_path = self.directory / entry["result"]
+            try:
+                result = pickle.loads(result_path.read_bytes())
+            except (OSError, pickle.UnpicklingError, EOFError):
+                continue  # result file missing or damaged: run the log again
+            done[key] = (entry.get("fingerprint", ""), result)
+        return done
+
+    def record(self, task: Any, outcome: Any) -> None:
+        entry: dict[str, Any] = {"key": task.key, "fingerprint": task.fingerprint,
+                                 "status": "done" if outcome.ok else "failed", "reason": outcome.reason,
+                                 "seconds": round(float(outcome.seconds), 6)}
+        if outcome.ok:
+            name = hashlib.sha256(f"{task.key}\0{task.fingerprint}".encode()).hexdigest()[:24]
+            entry["result"] = f"results/{name}.pkl"
+            atomic_write_bytes(self.directory / entry["result"], pickle.dumps(outcome.result, protocol=5))
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a", encoding="utf-8") as stream:
+            stream.write(json.dumps(entry, sort_keys=True) + "\n")
+            stream.flush()
+            os.fsync(stream.fileno())
+
+    def summary(self) -> pd.DataFrame:
+        """One row per log recorded: key, status, reason, seconds."""
+        rows = [{k: entry.get(k) for k in ("key", "status", "reason", "seconds")}
+                for entry in self._entries().values()]
+        return pd.DataFrame(rows, columns=["key", "status", "reason", "seconds"])

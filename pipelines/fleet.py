@@ -1,0 +1,237 @@
+"""Run one function per log over a campaign: serially in this process, on a local Dask cluster, or
+on an existing one, with the same results bit for bit whichever way it ran.
+
+The unit of work is one log (a ``FleetTask``): the function receives the task's ``argument`` and
+returns a picklable result.  A log whose function raises is reported with its reason and does not
+stop the others.  On Dask, a worker that dies mid-task has its task re-run on another worker (the
+scheduler does this; ``distributed.scheduler.allowed-failures`` bounds how often), and since the
+function is deterministic the result is the same.  A ``Journal`` records each completed log as it
+finishes, so that a re-run after an interruption skips the logs already done (a task whose
+``fingerprint`` — e.g. the hashes of its log, calibration and code version — changed is run again).
+
+Dask is optional: it is imported only when ``workers`` or ``scheduler`` is given (``pip install
+'.[cluster]'``).  Worker processes run with one thread each (``threads_per_worker=1``; Dask's nanny
+also pins BLAS to one thread), so a log's arithmetic is the same sequence of operations everywhere.
+
+    outcome = run_fleet(replay_one_log, tasks, workers=2, journal=journal, progress=print)
+    outcome.results    # {key: result} of the logs that succeeded, in task order
+    outcome.failures   # {key: reason}
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+
+class FleetError(ValueError):
+    """A campaign cannot start: duplicate log keys, conflicting options, Dask missing."""
+
+
+@dataclass(frozen=True)
+class FleetTask:
+    """One log of a campaign.
+
+    Attributes:
+        key: the log's unique name in the campaign (e.g. its path relative to the manifest).
+        argument: what the per-log function receives (picklable; paths, not DataFrames).
+        fingerprint: changes whenever something that determines the result changes (the log's,
+            calibration's and code's hashes); a journal entry counts only for the same fingerprint.
+    """
+
+    key: str
+    argument: Any
+    fingerprint: str = ""
+
+
+@dataclass(frozen=True)
+class LogOutcome:
+    """What became of one log: its result, or why it failed."""
+
+    key: str
+    ok: bool
+    result: Any = None
+    reason: str = ""
+    seconds: float = 0.0          # wall time of the function where it ran [s]
+    from_journal: bool = False    # done in an earlier run, not run again
+
+
+@dataclass(frozen=True)
+class FleetResult:
+    outcomes: tuple[LogOutcome, ...]   # in task order
+    where: str                         # "serial", "local cluster, 2 workers", "scheduler tcp://..."
+    wall_seconds: float = 0.0          # [s]
+
+    @property
+    def results(self) -> dict[str, Any]:
+        return {o.key: o.result for o in self.outcomes if o.ok}
+
+    @property
+    def failures(self) -> dict[str, str]:
+        return {o.key: o.reason for o in self.outcomes if not o.ok}
+
+    @property
+    def n_from_journal(self) -> int:
+        return sum(o.from_journal for o in self.outcomes)
+
+    @property
+    def n_run(self) -> int:
+        return sum(not o.from_journal for o in self.outcomes)
+
+
+class Journal(Protocol):
+    """Where completed logs are recorded as they finish (``logtools.cache.DirectoryJournal`` keeps
+    it on disk beside the outputs; ``MemoryJournal`` in memory)."""
+
+    def completed(self) -> dict[str, tuple[str, Any]]:
+        """key -> (fingerprint, result) of every log recorded as done."""
+        ...
+
+    def record(self, task: FleetTask, outcome: LogOutcome) -> None:
+        """Record one finished log (a failure too, with its reason; failures are re-run)."""
+        ...
+
+
+@dataclass
+class MemoryJournal:
+    entries: dict[str, tuple[str, LogOutcome]] = field(default_factory=dict)
+
+    def completed(self) -> dict[str, tuple[str, Any]]:
+        return {key: (fingerprint, outcome.result) for key, (fingerprint, outcome) in self.entries.items()
+                if outcome.ok}
+
+    def record(self, task: FleetTask, outcome: LogOutcome) -> None:
+        self.entries[task.key] = (task.fingerprint, outcome)
+
+
+def execute_one(function: Callable[[Any], Any], key: str, argument: Any) -> LogOutcome:
+    """Run the function on one log, turning an exception into a failed outcome with its reason.
+    (A worker process that dies is not an exception here: Dask re-runs the task elsewhere.)"""
+    start = time.perf_counter()
+    try:
+        result = function(argument)
+    except Exception as exc:  # a bad log must not stop the campaign: report why, go on
+        return LogOutcome(key, False, reason=failure_reason(exc), seconds=time.perf_counter() - start)
+    return LogOutcome(key, True, result=result, seconds=time.perf_counter() - start)
+
+
+def failure_reason(exc: BaseException) -> str:
+    """One line: our error families' messages already say file, position and what was expected;
+    anything else is prefixed with its type."""
+    from logtools.errors import LogtoolsError
+
+    user_errors: tuple[type[BaseException], ...] = (LogtoolsError, FileNotFoundError)
+    try:
+        from calib.errors import CalibrationError
+
+        user_errors += (CalibrationError,)
+    except ImportError:  # calib is optional for a decode-only campaign
+        pass
+    message = " ".join(str(exc).split()) or type(exc).__name__
+    return message if isinstance(exc, user_errors) else f"{type(exc).__name__}: {message}"
+
+
+def run_fleet(
+    function: Callable[[Any], Any],
+    tasks: Iterable[FleetTask],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    journal: Journal | None = None,
+    progress: Callable[[LogOutcome], None] | None = None,
+) -> FleetResult:
+    """Run ``function`` on every task's argument; see the module docstring.
+
+    ``workers``: start a local Dask cluster with that many single-threaded worker processes;
+    ``scheduler``: the address of an existing Dask scheduler; neither: serially in this process.
+    ``function`` must be importable (or picklable by value) on the workers.  ``progress`` is called
+    with each log's outcome as it finishes (logs taken from the journal included, first).
+    """
+    task_list = list(tasks)
+    _check_keys(task_list)
+    if workers is not None and scheduler is not None:
+        raise FleetError("give either workers (a local cluster) or scheduler (an existing one), not both")
+    if workers is not None and int(workers) < 1:
+        raise FleetError(f"workers must be at least 1, got {workers}")
+    start = time.perf_counter()
+    outcomes: dict[str, LogOutcome] = {}
+    done_before = journal.completed() if journal is not None else {}
+    pending: list[FleetTask] = []
+    for task in task_list:
+        previous = done_before.get(task.key)
+        if previous is not None and previous[0] == task.fingerprint:
+            outcomes[task.key] = LogOutcome(task.key, True, result=previous[1], from_journal=True)
+            if progress is not None:
+                progress(outcomes[task.key])
+        else:
+            pending.append(task)
+
+    def finished(task: FleetTask, outcome: LogOutcome) -> None:
+        outcomes[task.key] = outcome
+        if journal is not None:
+            journal.record(task, outcome)
+        if progress is not None:
+            progress(outcome)
+
+    if scheduler is None and workers is None:
+        where = "serial"
+        for task in pending:
+            finished(task, execute_one(function, task.key, task.argument))
+    else:
+        where = _run_on_dask(function, pending, workers, scheduler, finished)
+    ordered = tuple(outcomes[task.key] for task in task_list)
+    return FleetResult(ordered, where, time.perf_counter() - start)
+
+
+def _check_keys(tasks: Sequence[FleetTask]) -> None:
+    seen: set[str] = set()
+    duplicates = sorted({task.key for task in tasks if task.key in seen or seen.add(task.key)})  # type: ignore[func-returns-value]
+    if duplicates:
+        raise FleetError(f"log keys must be unique in a campaign; repeated: {', '.join(duplicates[:10])}")
+
+
+def _import_distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise FleetError("running on a Dask cluster needs dask.distributed: pip install '.[cluster]'") from None
+    return distributed
+
+
+def _run_on_dask(function: Callable[[Any], Any], pending: list[FleetTask], workers: int | None,
+                 scheduler: str | None, finished: Callable[[FleetTask, LogOutcome], None]) -> str:
+    distributed = _import_distributed()
+    cluster = None
+    if scheduler is not None:
+        client = distributed.Client(scheduler, timeout="30s")
+        where = f"scheduler {scheduler}"
+    else:
+        cluster = distributed.LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=logging.ERROR)
+        client = distributed.Client(cluster)
+        where = f"local cluster, {workers} worker{'s' if workers != 1 else ''}"
+    futures: dict[Any, FleetTask] = {}
+    try:
+        for index, task in enumerate(pending):
+            # A unique key per submission: pure=False semantics, and readable in the dashboard.
+            future = client.submit(execute_one, function, task.key, task.argument, pure=False,
+                                   key=f"fleet-{index:06d}-{time.time_ns()}")
+            futures[future] = task
+        for future in distributed.as_completed(list(futures)):
+            task = futures[future]
+            try:
+                outcome = future.result()
+            except Exception as exc:  # e.g. KilledWorker: the task killed every worker it ran on
+                outcome = LogOutcome(task.key, False, reason=f"{type(exc).__name__}: {exc}")
+            finished(task, outcome)
+    except BaseException:  # interrupted: what finished is in the journal; drop the rest
+        client.cancel(list(futures))
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return where

@@ -235,3 +235,57 @@ def _run_on_dask(function: Callable[[Any], Any], pending: list[FleetTask], worke
         if cluster is not None:
             cluster.close()
     return where
+
+
+# --- a per-log job every campaign has: decode (through the cache) and summarise -----------------
+
+@dataclass(frozen=True)
+class DecodeJob:
+    """One log to decode to canonical signals (paths as strings: shipped to workers)."""
+
+    log_path: str
+    dbc_path: str
+    signal_map_path: str
+    cache_dir: str | None = None   # Parquet cache of decoded signals (logtools.cache); None: none
+    vehicle: str | None = None     # cache partition; default the DBC's file stem
+
+
+def decode_log(job: DecodeJob) -> Any:
+    """The canonical DataFrame of one log, from the cache when it was decoded before."""
+    from logtools.cache import SignalCache
+
+    if job.cache_dir is None:
+        from logtools import read_log
+
+        return read_log(job.log_path, dbc=job.dbc_path, signal_map=job.signal_map_path)
+    return SignalCache(job.cache_dir).read_log(job.log_path, job.dbc_path, job.signal_map_path, vehicle=job.vehicle)
+
+
+def signal_summary(signals: Any) -> Any:
+    """Per canonical signal: unit, valid samples, min, mean, max (in the glossary's SI units)."""
+    import numpy as np
+    import pandas as pd
+
+    from logtools.glossary import GLOSSARY
+
+    rows = []
+    for name in signals.columns:
+        values = pd.to_numeric(signals[name], errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+        valid = values[np.isfinite(values)]
+        entry = GLOSSARY.get(str(name))
+        rows.append({"signal": str(name), "unit": entry.unit if entry else "",
+                     "valid_fraction": float(valid.size / values.size) if values.size else 0.0,
+                     "min": float(valid.min()) if valid.size else np.nan,
+                     "mean": float(valid.mean()) if valid.size else np.nan,
+                     "max": float(valid.max()) if valid.size else np.nan})
+    return pd.DataFrame(rows, columns=["signal", "unit", "valid_fraction", "min", "mean", "max"])
+
+
+def decode_and_summarise(job: DecodeJob) -> dict[str, Any]:
+    """Decode one log and return its duration [s], sample count, sample rate [Hz] and signal summary."""
+    signals = decode_log(job)
+    time_s = signals.index.to_numpy(dtype=float)
+    duration_s = float(time_s[-1] - time_s[0]) if len(time_s) > 1 else 0.0
+    return {"duration_s": duration_s, "n_samples": len(signals),
+            "rate_hz": (len(signals) - 1) / duration_s if duration_s > 0 else float("nan"),
+            "n_gaps": len(signals.attrs.get("gaps", ()) or ()), "summary": signal_summary(signals)}

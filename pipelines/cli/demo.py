@@ -1,0 +1,411 @@
+"""``pipelines demo --samples data_samples -o out``: the README's main job, end to end.
+
+Stages: decode every sample log (through the Parquet cache, one log per task, serially or on Dask),
+``calib friction``, ``calib inertia``, ``pipelines replay`` (Table 2), a reduced ESP gain table and
+the four ESP cases; then ``out/report.html`` (one self-contained page) and ``out/report.md`` with
+``out/figures/``, and ``out/summary.json`` (every stage's machine-readable output; the report's tables
+are made from it).  The calibration, replay and ESP stages run the very commands the README
+documents, in this process, with ``--json``; a stage whose command is not part of this build is
+reported as "not available", and one that fails is reported with its reason, the others go on.
+
+The output folder is the demo's own: an existing folder is reused only if an earlier demo made it
+(it holds ``.pipelines-demo``) or with ``--force``; it can never be the samples folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import importlib.util
+import io
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from logtools.errors import ConfigError
+
+MARKER = ".pipelines-demo"
+SAMPLE_FILES = ("manifest.csv", "vehicle.toml", "vehicle.dbc", "signal_map.toml")
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo", help="run the whole chain on the shipped samples and write one report",
+        description="Decode, calibrate (friction, inertia), replay with Table 2, ESP gain table and the "
+                    "four ESP cases on a sample campaign; writes OUT/report.html and OUT/report.md.")
+    parser.add_argument("--samples", type=Path, default=Path("data_samples"),
+                        help="campaign folder: manifest.csv, vehicle.toml, vehicle.dbc, signal_map.toml, logs")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder (the demo's own)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="decode the logs on a local Dask cluster with N worker processes")
+    parser.add_argument("--scheduler", default=None, help="decode the logs on an existing Dask scheduler")
+    parser.add_argument("--no-cache", action="store_true", help="do not cache decoded signals (OUT/cache)")
+    parser.add_argument("--force", action="store_true", help="reuse an output folder the demo did not make")
+    parser.set_defaults(func=_do_demo)
+
+
+# --- console ---------------------------------------------------------------------------------------
+
+def _say(text: str = "") -> None:
+    print(text, flush=True)
+
+
+def _format_rows(df: pd.DataFrame, float_format: str = "{:.2f}") -> list[str]:
+    shown = df.copy()
+    for column in shown.columns:
+        if pd.api.types.is_float_dtype(shown[column]):
+            shown[column] = shown[column].map(lambda x: "—" if pd.isna(x) else float_format.format(x))
+    return shown.to_string(index=False).splitlines()
+
+
+# --- inputs ----------------------------------------------------------------------------------------
+
+def _check_samples(samples: Path) -> pd.DataFrame:
+    if not samples.is_dir():
+        raise FileNotFoundError(f"{samples}: samples folder not found (expected data_samples/ from `pipelines simulate`)")
+    missing = [name for name in SAMPLE_FILES if not (samples / name).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{samples}: missing {', '.join(missing)} (a campaign as `pipelines simulate` writes it)")
+    manifest = pd.read_csv(samples / "manifest.csv", dtype={"log": str, "manoeuvre": str})
+    for column in ("log", "manoeuvre"):
+        if column not in manifest.columns:
+            raise ConfigError(f"{samples / 'manifest.csv'}: no column {column!r}; expected log, manoeuvre, "
+                              "extra_load_kg, true_mass_kg, truth, seed")
+    absent = [log for log in manifest["log"] if not (samples / log).is_file()]
+    if absent:
+        raise FileNotFoundError(f"{samples / 'manifest.csv'}: {len(absent)} log(s) not found: {', '.join(absent[:10])}")
+    return manifest
+
+
+def _prepare_output(output: Path, samples: Path, force: bool) -> None:
+    resolved = output.resolve()
+    if resolved == samples.resolve() or samples.resolve() in resolved.parents:
+        raise FileExistsError(f"{output}: is inside the samples folder {samples}; refusing to write into an input")
+    if output.exists():
+        if not output.is_dir():
+            raise FileExistsError(f"{output}: exists and is not a folder")
+        if any(output.iterdir()) and not (output / MARKER).is_file() and not force:
+            raise FileExistsError(f"{output}: exists and was not made by `pipelines demo`; pass --force to use it")
+    output.mkdir(parents=True, exist_ok=True)
+    (output / MARKER).write_text("made by `pipelines demo`; reused by later demo runs\n")
+
+
+def _input_header(samples: Path, manifest: pd.DataFrame) -> dict[str, str]:
+    from logtools.cache import code_version
+    from logtools.io import sha256_file
+
+    header = {"samples": str(samples)}
+    for name in SAMPLE_FILES:
+        header[f"{name} sha256"] = sha256_file(samples / name)
+    logs = hashlib.sha256()
+    for log in manifest["log"]:
+        logs.update(f"{log}\0{sha256_file(samples / log)}\n".encode())
+    header[f"{len(manifest)} logs sha256"] = logs.hexdigest()
+    header["code version"] = code_version(("logtools", "calib", "pipelines"))
+    header["python"] = sys.version.split()[0]
+    return header
+
+
+# --- running a documented command in this process --------------------------------------------------
+
+def _available(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _run_command(main: Callable[[Sequence[str]], int], argv: list[str]) -> tuple[int, str]:
+    """Run ``calib``/``pipelines`` ``argv`` here; return its exit status and what it printed on stdout
+    (its progress bars and error line go to stderr, i.e. to the user)."""
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        status = main(argv)
+    return int(status or 0), captured.getvalue()
+
+
+def _json_from(stdout: str) -> Any:
+    """The JSON document a ``--json`` command printed (the last one, if it printed other lines)."""
+    text = stdout.strip()
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        for start in (i for i, ch in enumerate(text) if ch in "[{"):
+            with contextlib.suppress(json.JSONDecodeError):
+                return json.loads(text[start:])
+    raise ValueError("the command printed no JSON")
+
+
+def _png_figures(folder: Path) -> list[tuple[str, bytes]]:
+    if not folder.is_dir():
+        return []
+    return [(path.stem.replace("_", " "), path.read_bytes()) for path in sorted(folder.rglob("*.png"))]
+
+
+# --- stages ----------------------------------------------------------------------------------------
+
+def _stage_decode(args: argparse.Namespace, samples: Path, manifest: pd.DataFrame, output: Path):
+    from pipelines.fleet import DecodeJob, FleetTask, decode_and_summarise, run_fleet
+    from pipelines.report.demo import DONE, FAILED, StageResult
+    from pipelines.report.html import HtmlReport
+
+    if not _available("logtools.canonical"):
+        return StageResult("decode", "not available", message="logtools.read_log is not part of this build")
+    from logtools.cache import DirectoryJournal, code_version
+    from logtools.io import sha256_file
+
+    dbc, signal_map = samples / "vehicle.dbc", samples / "signal_map.toml"
+    cache_dir = None if args.no_cache else str(output / "cache")
+    version = code_version()
+    shared = f"{sha256_file(dbc)}:{sha256_file(signal_map)}:{version}"
+    tasks = [FleetTask(log, DecodeJob(str(samples / log), str(dbc), str(signal_map), cache_dir, vehicle="sample_suv"),
+                       fingerprint=f"{sha256_file(samples / log)}:{shared}")
+             for log in manifest["log"]]
+    from tqdm import tqdm
+
+    with tqdm(total=len(tasks), desc="decode", unit="log", file=sys.stderr, leave=False) as bar:
+        outcome = run_fleet(decode_and_summarise, tasks, workers=args.workers, scheduler=args.scheduler,
+                            journal=DirectoryJournal(output / "journal" / "decode"), progress=lambda _: bar.update())
+    rows = []
+    for (_, row), log_outcome in zip(manifest.iterrows(), outcome.outcomes, strict=True):
+        result = log_outcome.result if log_outcome.ok else {}
+        rows.append({"log": row["log"], "manoeuvre": row["manoeuvre"],
+                     "duration_s": result.get("duration_s", math.nan), "samples": result.get("n_samples", 0),
+                     "rate_hz": result.get("rate_hz", math.nan), "gaps": result.get("n_gaps", 0),
+                     "status": "ok" if log_outcome.ok else f"failed: {log_outcome.reason}"})
+    table = pd.DataFrame(rows)
+    first_ok = next((o for o in outcome.outcomes if o.ok), None)
+    section = HtmlReport("Decoded logs")
+    section.add_paragraph(f"{len(tasks)} logs decoded to canonical SI signals ({outcome.where}; "
+                          f"{outcome.n_from_journal} taken from an earlier run's journal).")
+    section.add_table(table, caption="Logs", float_format=".2f")
+    console = [f"  {len(tasks) - len(outcome.failures)} of {len(tasks)} logs decoded ({outcome.where})"]
+    if first_ok is not None:
+        summary = first_ok.result["summary"]
+        section.add_table(summary, caption=f"Signals of {first_ok.key} (SI units)", float_format=".4g")
+        console += [f"  signals of {first_ok.key}:", *("    " + line for line in _format_rows(summary, "{:.4g}"))]
+    data = {"where": outcome.where, "logs": table.to_dict(orient="records"),
+            "failures": outcome.failures,
+            "first_log_signals": first_ok.result["summary"].to_dict(orient="records") if first_ok else []}
+    status = DONE if not outcome.failures else FAILED
+    message = (f"{len(tasks)} logs" if not outcome.failures else
+               f"{len(outcome.failures)} of {len(tasks)} logs failed: " + "; ".join(
+                   f"{k}: {v}" for k, v in list(outcome.failures.items())[:3]))
+    return StageResult("decode", status, message=message, data=data, section=section, console=console)
+
+
+def _not_available(name: str, module: str):
+    from pipelines.report.demo import NOT_AVAILABLE, StageResult
+
+    return StageResult(name, NOT_AVAILABLE, message=f"{module} is not part of this build yet")
+
+
+def _stage_calib_friction(args, samples, manifest, output, state):
+    from pipelines.report.demo import DONE, FAILED, StageResult
+    from pipelines.report.html import HtmlReport
+
+    if not _available("calib.cli.friction"):
+        return _not_available("calib friction", "calib friction")
+    from calib.cli import main as calib_main
+
+    logs = [str(samples / log) for log, kind in zip(manifest["log"], manifest["manoeuvre"], strict=True)
+            if kind in ("coastdown", "cruise")]
+    target = output / "calibration" / "friction.toml"
+    figures = output / "calibration" / "friction_figures"
+    argv = ["friction", *logs, "--vehicle", str(samples / "vehicle.toml"), "-o", str(target), "--force",
+            "--json", "--plot", str(figures)]
+    status, stdout = _run_command(calib_main, argv)
+    if status != 0:
+        return StageResult("calib friction", FAILED, message=f"`calib {' '.join(argv[:1])} ...` exited {status}")
+    data = _json_from(stdout)
+    state["friction"] = target
+    section = HtmlReport("Calibration: friction loss (eq. 6) and road load")
+    section.add_paragraph(f"`calib friction` on {len(logs)} coast-down and cruise logs; written to {target.name}.")
+    rows = data.get("friction", data.get("gears", [])) if isinstance(data, dict) else []
+    if rows:
+        section.add_table(pd.DataFrame(rows), caption="Friction loss per gear and speed", float_format=".1f")
+    for caption, png in _png_figures(figures):
+        section.add_figure(png, caption=caption)
+    return StageResult("calib friction", DONE, message=f"{len(logs)} logs -> {target.relative_to(output)}",
+                       data=data, section=section)
+
+
+def _stage_calib_inertia(args, samples, manifest, output, state):
+    from pipelines.report.demo import DONE, FAILED, SKIPPED, StageResult
+    from pipelines.report.html import HtmlReport
+
+    if not _available("calib.cli.inertia"):
+        return _not_available("calib inertia", "calib inertia")
+    if "friction" not in state:
+        return StageResult("calib inertia", SKIPPED, message="needs the friction calibration")
+    from calib.cli import main as calib_main
+
+    chosen = manifest[manifest["manoeuvre"] == "constant_accel"]
+    logs = [str(samples / log) for log in chosen["log"]]
+    masses = pd.to_numeric(chosen.get("true_mass_kg"), errors="coerce").dropna().unique()
+    target = output / "calibration" / "inertia.toml"
+    figures = output / "calibration" / "inertia_figures"
+    argv = ["inertia", *logs, "--vehicle", str(samples / "vehicle.toml"), "--friction", str(state["friction"]),
+            "-o", str(target), "--force", "--json", "--plot", str(figures)]
+    if len(masses) == 1:
+        argv += ["--mass", repr(float(masses[0]))]
+    status, stdout = _run_command(calib_main, argv)
+    if status != 0:
+        return StageResult("calib inertia", FAILED, message=f"`calib inertia ...` exited {status}")
+    data = _json_from(stdout)
+    state["inertia"] = target
+    section = HtmlReport("Calibration: equivalent inertia (eq. 7)")
+    rows = data.get("inertia", data.get("gears", [])) if isinstance(data, dict) else data
+    if rows:
+        section.add_table(pd.DataFrame(rows), caption="Equivalent mass per gear", float_format=".1f")
+    for caption, png in _png_figures(figures):
+        section.add_figure(png, caption=caption)
+    return StageResult("calib inertia", DONE, message=f"{len(logs)} logs -> {target.relative_to(output)}",
+                       data=data, section=section)
+
+
+def _stage_replay(args, samples, manifest, output, state):
+    from pipelines.report.demo import DONE, FAILED, SKIPPED, StageResult
+    from pipelines.report.html import HtmlReport
+
+    if not _available("pipelines.cli.replay"):
+        return _not_available("replay", "pipelines replay")
+    if "friction" not in state or "inertia" not in state:
+        return StageResult("replay", SKIPPED, message="needs the friction and inertia calibrations")
+    from pipelines.cli import main as pipelines_main
+
+    target = output / "replay"
+    argv = ["replay", str(samples / "manifest.csv"), "--vehicle", str(samples / "vehicle.toml"),
+            "--friction", str(state["friction"]), "--inertia", str(state["inertia"]), "-o", str(target),
+            "--force", "--json"]
+    if args.workers:
+        argv += ["--workers", str(args.workers)]
+    status, stdout = _run_command(pipelines_main, argv)
+    if status not in (0, 1):  # 1: some logs failed, reported in the output
+        return StageResult("replay", FAILED, message=f"`pipelines replay ...` exited {status}")
+    data = _json_from(stdout)
+    state["replay"] = target
+    table_rows = data.get("table", []) if isinstance(data, dict) else []
+    section = HtmlReport("Replay: mass estimation, Table 2")
+    console = []
+    if table_rows:
+        table = pd.DataFrame(table_rows)
+        section.add_table(table, caption="Table 2: estimation accuracy per load", float_format=".2f")
+        console = ["  Table 2:", *("    " + line for line in _format_rows(table))]
+    tests = data.get("tests", []) if isinstance(data, dict) else []
+    if tests:
+        section.add_table(pd.DataFrame(tests), caption="Per test", float_format=".2f")
+    with section.details("Fig. 3-style plots per log"):
+        for caption, png in _png_figures(target / "figures"):
+            section.add_figure(png, caption=caption)
+    return StageResult("replay", DONE if status == 0 else FAILED,
+                       message="Table 2 written" if status == 0 else "some logs failed (see the per-test table)",
+                       data=data, section=section, console=console)
+
+
+def _stage_esp(args, samples, manifest, output, state):
+    from pipelines.report.demo import DONE, FAILED, SKIPPED, StageResult
+    from pipelines.report.html import HtmlReport
+
+    if not _available("pipelines.cli.esp"):
+        return _not_available("ESP", "pipelines esp")
+    if "friction" not in state or "inertia" not in state:
+        return StageResult("ESP", SKIPPED, message="needs the friction and inertia calibrations")
+    from pipelines.cli import main as pipelines_main
+
+    target = output / "esp"
+    argv = ["esp", "--vehicle", str(samples / "vehicle.toml"), "--friction", str(state["friction"]),
+            "--inertia", str(state["inertia"]), "-o", str(target), "--force", "--json"]
+    if "replay" in state:
+        argv += ["--mass-estimate", str(state["replay"])]
+    status, stdout = _run_command(pipelines_main, argv)
+    if status not in (0, 1):
+        return StageResult("ESP", FAILED, message=f"`pipelines esp ...` exited {status}")
+    data = _json_from(stdout)
+    rows = data if isinstance(data, list) else data.get("cases", [])
+    section = HtmlReport("ESP with load-adaptive control")
+    console = []
+    if rows:
+        verdicts = pd.DataFrame(rows)
+        section.add_table(verdicts, caption="ESP cases: verdicts and metrics", float_format=".3g")
+        console = ["  ESP verdicts:", *("    " + line for line in _format_rows(verdicts, "{:.3g}"))]
+    for caption, png in _png_figures(target):
+        section.add_figure(png, caption=caption)
+    return StageResult("ESP", DONE, message=f"{len(rows)} cases", data=data, section=section, console=console)
+
+
+STAGES = (
+    ("calib friction", _stage_calib_friction),
+    ("calib inertia", _stage_calib_inertia),
+    ("replay", _stage_replay),
+    ("ESP", _stage_esp),
+)
+
+
+def _do_demo(args: argparse.Namespace) -> int:
+    from logtools.io import atomic_write_bytes, atomic_write_text
+    from pipelines.fleet import failure_reason
+    from pipelines.report.demo import DONE, FAILED, StageResult, demo_report
+
+    started = time.perf_counter()
+    samples, output = Path(args.samples), Path(args.output)
+    manifest = _check_samples(samples)
+    _prepare_output(output, samples, args.force)
+    _say(f"pipelines demo: {len(manifest)} logs in {samples} -> {output}")
+    header = _input_header(samples, manifest)
+
+    stages: list[StageResult] = []
+    state: dict[str, Path] = {}
+    runners: list[tuple[str, Callable[[], StageResult]]] = [
+        ("decode", lambda: _stage_decode(args, samples, manifest, output)),
+        *((name, (lambda run=run: run(args, samples, manifest, output, state))) for name, run in STAGES),
+    ]
+    for number, (name, run) in enumerate(runners, start=1):
+        _say(f"[{number}/{len(runners)}] {name} ...")
+        stage_start = time.perf_counter()
+        try:
+            result = run()
+        except Exception as exc:  # one stage's bug must not lose the others' results
+            if getattr(args, "debug", False):
+                raise
+            result = StageResult(name, FAILED, message=failure_reason(exc))
+        result.seconds = time.perf_counter() - stage_start
+        stages.append(result)
+        _say(f"      {result.status} in {result.seconds:.1f} s" + (f": {result.message}" if result.message else ""))
+        for line in result.console:
+            _say(line)
+
+    report = demo_report("Enhanced ESP: demo report", header, stages)
+    html_path = atomic_write_text(output / "report.html", report.to_html())
+    markdown, images = report.to_markdown("figures")
+    for name, png in images.items():
+        atomic_write_bytes(output / "figures" / name, png)
+    atomic_write_text(output / "report.md", markdown)
+    summary = {"header": header,
+               "stages": [{"name": s.name, "status": s.status, "seconds": round(s.seconds, 3),
+                           "message": s.message, "data": s.data} for s in stages]}
+    atomic_write_text(output / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+    _say()
+    for stage in stages:
+        _say(f"  {stage.name:<15} {stage.status}")
+    _say(f"Report: {html_path} (open it in a browser; Markdown: {output / 'report.md'}); "
+         f"total {time.perf_counter() - started:.0f} s")
+    return 0 if all(s.status in (DONE, "not available") for s in stages) else 1
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, pd.DataFrame):
+        return value.to_dict(orient="records")
+    return str(value)

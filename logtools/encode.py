@@ -52,6 +52,13 @@ def physical_to_raw(signal: Signal, physical: np.ndarray) -> np.ndarray:
             clipped = np.clip(physical.astype(np.int64), max(low, -(2**63)), min(high, 2**63 - 1))
             return clipped.view(np.uint64) & _mask(signal.length)
         return np.minimum(physical.astype(np.uint64), np.uint64(high))
+    if physical.dtype.kind == "i" and float(scale).is_integer() and float(offset).is_integer():
+        # cantools' LinearIntegerConversion: exact integer division where it divides evenly.
+        difference = physical.astype(np.int64) - np.int64(int(offset))
+        quotient, remainder = np.divmod(difference, np.int64(int(scale)))
+        number = np.where(remainder == 0, quotient, np.rint(difference / float(scale)).astype(np.int64))
+        clipped = np.clip(number, max(low, -(2**63)), min(high, 2**63 - 1))
+        return clipped.view(np.uint64) & _mask(signal.length)
     number = np.rint((physical.astype(np.float64) - float(offset)) / float(scale))
     number = np.clip(number, float(low), float(high))
     if signal.is_signed:

@@ -107,6 +107,15 @@ class MemoryJournal:
         self.entries[task.key] = (task.fingerprint, outcome)
 
 
+def add_fleet_arguments(parser: Any) -> None:
+    """The options every campaign command shares: ``--workers N`` / ``--scheduler ADDRESS``."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="run one log per task on a local Dask cluster of N worker processes")
+    group.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run on an existing Dask cluster (e.g. tcp://10.0.0.5:8786)")
+
+
 def execute_one(function: Callable[[Any], Any], key: str, argument: Any) -> LogOutcome:
     """Run the function on one log, turning an exception into a failed outcome with its reason.
     (A worker process that dies is not an exception here: Dask re-runs the task elsewhere.)"""

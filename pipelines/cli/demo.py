@@ -30,6 +30,7 @@ from typing import Any
 import pandas as pd
 
 from logtools.errors import ConfigError
+from pipelines.fleet import add_fleet_arguments
 
 MARKER = ".pipelines-demo"
 SAMPLE_FILES = ("manifest.csv", "vehicle.toml", "vehicle.dbc", "signal_map.toml")
@@ -43,9 +44,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--samples", type=Path, default=Path("data_samples"),
                         help="campaign folder: manifest.csv, vehicle.toml, vehicle.dbc, signal_map.toml, logs")
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder (the demo's own)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="decode the logs on a local Dask cluster with N worker processes")
-    parser.add_argument("--scheduler", default=None, help="decode the logs on an existing Dask scheduler")
+    add_fleet_arguments(parser)
     parser.add_argument("--no-cache", action="store_true", help="do not cache decoded signals (OUT/cache)")
     parser.add_argument("--force", action="store_true", help="reuse an output folder the demo did not make")
     parser.set_defaults(func=_do_demo)

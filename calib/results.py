@@ -27,6 +27,7 @@ class RoadLoad:
         reference_mass_kg: the test mass of the coast-downs [kg].
         a_std_N, b_std_N_per_mps, c_std_N_per_mps2: standard errors of the fit.
         n_segments: coast-down segments used. duration_s: their total time span [s].
+        ab_cov [N^2/(m/s)], ac_cov [N^2/(m/s)^2], bc_cov [N^2/(m/s)^3]: covariances of the fit.
     """
 
     a_N: float
@@ -38,6 +39,10 @@ class RoadLoad:
     c_std_N_per_mps2: float = float("nan")
     n_segments: int = 0
     duration_s: float = 0.0
+    # Off-diagonal covariances of the fit (added by calib; NaN when unknown).
+    ab_cov: float = float("nan")
+    ac_cov: float = float("nan")
+    bc_cov: float = float("nan")
 
     def rolling_force(self, speed_mps: np.ndarray | float, mass_kg: float | None = None) -> np.ndarray:
         """Mass-proportional part (A + B v) m / m_ref [N]; speed [m/s], mass [kg] (default: reference)."""

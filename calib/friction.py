@@ -1,0 +1,612 @@
+"""Road load from coast-downs (SAE J2263 / J1263) and powertrain friction loss per gear (eq. 6).
+
+Coast-down (neutral, only wheels and axles turn):
+    m_eff dv/dt = -(A + B v + C v^2) - m g sin(grade)            (SAE J2263 eq. for F_RL)
+integrated over short intervals [t0, t1] so that no noisy derivative enters the fit:
+    -m_eff (v(t1) - v(t0)) / T = A + B mean(v) + C mean(v^2) + m g mean(sin(grade)),
+linear least squares in (A, B, C).  ``m_eff = m + m_rot``; the data sheet has no inertias, so the
+rotating mass of the free wheels and axles in neutral is the parameter ``rotating_mass_factor``
+(m_rot = factor * m, 1.5 % by default: four wheels of about 1.1 kg m^2 at r_eff = 0.36 m in an
+1800 kg vehicle).  Fitting each direction of the road separately and averaging the coefficients
+cancels the grade (it changes sign) and, to first order, the wind (SAE J2263 sec. 9).
+
+A and B are the mass-proportional rolling part, C the aerodynamic part (C = 0.5 rho c_d A of the
+data sheet within a factor); when the coast-downs ran at different masses, the fit regresses
+on (m/m_ref, v m/m_ref, v^2), so that mass does not leak into C.
+
+Cruise, eq. 6 of the paper:  R_total = T_Eout R_TC i_TM i_FD / r_eff, with T_Eout = T_Ein at
+steady engine speed (eq. 1 with dw_E/dt = 0), R_TC = 1 when the lock-up clutch is closed and
+R_TC(SR) from the data sheet when it is open; the friction loss per gear is
+    F_fric(gear, v) = R_total - F_RL(v, m) - m dv/dt - m g sin(grade)
+where the last two terms are the small residual acceleration and the grade (from opposite
+directions, or from the accelerometer minus the wheel-speed derivative when one direction only).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from calib.errors import CalibrationError
+from calib.results import FrictionCalibration, GearFriction, RoadLoad, SourceFile
+from calib.segments import (
+    MANOEUVRE_HELP,
+    Segment,
+    SegmentCriteria,
+    lockup_state,
+    sample_interval,
+    smooth_derivative,
+    wheel_speed,
+)
+from calib.vehicle import AIR_DENSITY, STANDARD_GRAVITY, VehicleDataSheet
+
+DEFAULT_ROTATING_MASS_FACTOR = 0.015  # [1] m_rot / m in neutral, see the module docstring
+
+
+# --------------------------------------------------------------------------- coast-down data
+@dataclass(frozen=True)
+class CoastdownIntervals:
+    """Integral-form coast-down data of one segment, one row per interval.
+
+    Attributes:
+        duration_s: interval lengths T [s].
+        speed_change_mps: v(t1) - v(t0) [m/s].
+        mean_speed_mps: mean(v) over the interval [m/s].
+        mean_speed_sq_m2ps2: mean(v^2) over the interval [m^2/s^2].
+        grade_acceleration_mps2: mean(a_accelerometer - dv/dt) = g sin(grade) + accelerometer bias
+            [m/s^2] (NaN without an accelerometer).
+        mass_kg: the vehicle's test mass [kg]. direction: +1 / -1 / 0. source: the log.
+    """
+
+    duration_s: np.ndarray
+    speed_change_mps: np.ndarray
+    mean_speed_mps: np.ndarray
+    mean_speed_sq_m2ps2: np.ndarray
+    grade_acceleration_mps2: np.ndarray
+    mass_kg: float
+    direction: int
+    source: str
+    start_s: float
+    end_s: float
+
+
+def coastdown_intervals(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, mass_kg: float,
+                        interval_s: float = 2.0, criteria: SegmentCriteria | None = None) -> CoastdownIntervals:
+    """Cut a coast-down segment into intervals of ``interval_s`` [s] and integrate v and v^2 over each.
+
+    Speed is the mean of the four wheel speeds (all roll freely in neutral) smoothed by a
+    Savitzky-Golay filter; the grade estimate is the accelerometer's mean minus dv/dt.
+    """
+    criteria = criteria or SegmentCriteria()
+    time = np.asarray(frame.index, dtype=float)
+    dt = sample_interval(frame)
+    speed, derivative = smooth_derivative(wheel_speed(frame, "all", sheet), dt, criteria.derivative_window_s)
+    inside = np.flatnonzero((time >= segment.start_s) & (time <= segment.end_s))
+    step = max(2, round(interval_s / dt))
+    accelerometer = frame["longitudinal_acceleration"].to_numpy(dtype=float) \
+        if "longitudinal_acceleration" in frame.columns else np.full(time.size, np.nan)
+    rows = []
+    for first in range(inside[0], inside[-1] - step + 1, step):
+        part = slice(first, first + step + 1)
+        v = speed[part]
+        t = time[part]
+        if not np.all(np.isfinite(v)):
+            continue  # a gap inside the interval: drop it rather than integrate across it
+        duration = t[-1] - t[0]
+        grade = np.nanmean(accelerometer[part] - derivative[part]) if np.any(np.isfinite(accelerometer[part])) \
+            else np.nan
+        rows.append((duration, v[-1] - v[0], np.trapezoid(v, t) / duration, np.trapezoid(v * v, t) / duration, grade))
+    if not rows:
+        raise CalibrationError(f"{segment.source}: coast-down {segment.start_s:.1f}-{segment.end_s:.1f} s "
+                               "has no gap-free interval")
+    data = np.asarray(rows, dtype=float)
+    return CoastdownIntervals(data[:, 0], data[:, 1], data[:, 2], data[:, 3], data[:, 4], float(mass_kg),
+                              segment.direction, segment.source, segment.start_s, segment.end_s)
+
+
+# --------------------------------------------------------------------------- road-load fit
+@dataclass(frozen=True)
+class RoadLoadFit:
+    """A least-squares road-load fit with its covariance and data.
+
+    Attributes:
+        coefficients: (A [N], B [N/(m/s)], C [N/(m/s)^2]) at ``reference_mass_kg``.
+        covariance: their 3x3 covariance [N^2 ...].
+        reference_mass_kg: [kg]. n_segments: segments. duration_s: total time [s].
+        direction: +1 / -1 for a one-direction fit, 0 for the average.
+        speed_mps, force_N: the interval data (mean speed, m_eff * deceleration scaled to the
+            reference mass) for plotting [m/s], [N]. residual_std_N: residual scatter [N].
+        grade_force_N: m g sin(grade) estimated from the accelerometer, mean over the data [N].
+    """
+
+    coefficients: tuple[float, float, float]
+    covariance: np.ndarray
+    reference_mass_kg: float
+    n_segments: int
+    duration_s: float
+    direction: int
+    speed_mps: np.ndarray
+    force_N: np.ndarray
+    residual_std_N: float
+    grade_force_N: float = float("nan")
+
+    def force(self, speed_mps: np.ndarray | float) -> np.ndarray:
+        """F_RL(v) [N] at the reference mass."""
+        a, b, c = self.coefficients
+        v = np.asarray(speed_mps, dtype=float)
+        return a + b * v + c * v * v
+
+    def force_std(self, speed_mps: np.ndarray | float) -> np.ndarray:
+        """Standard error of F_RL(v) from the covariance [N]."""
+        v = np.atleast_1d(np.asarray(speed_mps, dtype=float))
+        basis = np.stack([np.ones_like(v), v, v * v], axis=1)
+        out = np.sqrt(np.einsum("ij,jk,ik->i", basis, self.covariance, basis))
+        return out if np.ndim(speed_mps) else out[0]
+
+    def road_load(self) -> RoadLoad:
+        a, b, c = self.coefficients
+        std = np.sqrt(np.diag(self.covariance))
+        return RoadLoad(a_N=a, b_N_per_mps=b, c_N_per_mps2=c, reference_mass_kg=self.reference_mass_kg,
+                        a_std_N=float(std[0]), b_std_N_per_mps=float(std[1]), c_std_N_per_mps2=float(std[2]),
+                        n_segments=self.n_segments, duration_s=self.duration_s)
+
+    def to_dict(self) -> dict[str, float | int]:
+        """Summary for the TOML file and --json."""
+        a, b, c = self.coefficients
+        std = np.sqrt(np.diag(self.covariance))
+        return {"direction": self.direction, "a_N": a, "b_N_per_mps": b, "c_N_per_mps2": c,
+                "a_std_N": float(std[0]), "b_std_N_per_mps": float(std[1]), "c_std_N_per_mps2": float(std[2]),
+                "n_segments": self.n_segments, "duration_s": self.duration_s,
+                "residual_std_N": self.residual_std_N, "grade_force_N": self.grade_force_N}
+
+
+def _interval_forces(block: CoastdownIntervals, rotating_mass_factor: float, grade_shape: bool) -> np.ndarray:
+    """-m_eff dv/T per interval [N], less the accelerometer grade's variation about its segment mean.
+
+    Only the variation is used: the segment's mean accelerometer-minus-dv/dt holds the
+    accelerometer's bias as much as the grade, and opposite directions cancel the mean grade.
+    """
+    force = -(1.0 + rotating_mass_factor) * block.mass_kg * block.speed_change_mps / block.duration_s
+    grade = block.grade_acceleration_mps2
+    if grade_shape and np.all(np.isfinite(grade)):
+        weights = block.duration_s / block.duration_s.sum()
+        force = force - block.mass_kg * (grade - float(weights @ grade))
+    return force
+
+
+def fit_road_load_segments(intervals: Sequence[CoastdownIntervals], reference_mass_kg: float,
+                           rotating_mass_factor: float = DEFAULT_ROTATING_MASS_FACTOR,
+                           grade_shape: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Joint least squares (SAE J2263 form) with one A per segment and common B, C.
+
+    Interval i of segment s:  -m_eff dv / T = (m_s/m_ref)(A_s + B mean v) + C mean v^2 (+ grade shape),
+    m_eff = (1 + rotating_mass_factor) m_s [kg].  A segment's own A_s takes its mean grade force
+    (and wind's constant part), which averaging the segments of both directions cancels.
+
+    Returns:
+        (A_s per segment [N], [B, C], covariance of [A_1..A_n, B, C], residuals [N]).
+    """
+    n = len(intervals)
+    rows, targets, weights = [], [], []
+    for index, block in enumerate(intervals):
+        scale = block.mass_kg / reference_mass_kg
+        design = np.zeros((block.duration_s.size, n + 2))
+        design[:, index] = scale
+        design[:, n] = scale * block.mean_speed_mps
+        design[:, n + 1] = block.mean_speed_sq_m2ps2
+        rows.append(design)
+        targets.append(_interval_forces(block, rotating_mass_factor, grade_shape))
+        weights.append(block.duration_s)
+    design = np.concatenate(rows)
+    target = np.concatenate(targets)
+    weight = np.concatenate(weights)
+    sqrt_w = np.sqrt(weight / weight.mean())
+    weighted = design * sqrt_w[:, None]
+    coefficients, *_ = np.linalg.lstsq(weighted, target * sqrt_w, rcond=None)
+    residual = target - design @ coefficients
+    dof = max(design.shape[0] - design.shape[1], 1)
+    sigma2 = float(np.sum((residual * sqrt_w) ** 2)) / dof
+    covariance = sigma2 * np.linalg.pinv(weighted.T @ weighted)
+    return coefficients[:n], coefficients[n:], covariance, residual
+
+
+@dataclass(frozen=True)
+class CoastdownResult:
+    """The averaged road load, per-direction (or per-segment) A and what the user should know.
+
+    Attributes:
+        fit: the road load averaged over directions, with covariance.
+        per_direction: one fit per direction of travel (empty when directions are unknown).
+        segment_a_N: A_s of each coast-down segment [N] (grade and wind make them differ).
+        notes: lines for the user.
+    """
+
+    fit: RoadLoadFit
+    per_direction: tuple[RoadLoadFit, ...]
+    segment_a_N: tuple[float, ...] = ()
+    notes: tuple[str, ...] = ()
+
+
+def fit_road_load(intervals: Sequence[CoastdownIntervals], sheet: VehicleDataSheet, reference_mass_kg: float,
+                  rotating_mass_factor: float = DEFAULT_ROTATING_MASS_FACTOR,
+                  aero_tolerance_factor: float = 2.0, grade_shape: bool = True) -> CoastdownResult:
+    """Road load averaged over the directions of the road (SAE J2263), with its uncertainty, validated.
+
+    B and C are common to all segments; each segment has its own A_s (grade, wind, accelerometer
+    bias all shift it).  A is the mean of the per-direction means of A_s when directions are known
+    (a U-turn inside a log), otherwise the mean over segments, which assumes the runs alternate
+    directions as SAE J2263 prescribes.  A's variance is the larger of the least-squares one and
+    the scatter of the A_s between segments divided by their number: a grade therefore shows as a
+    larger uncertainty, not as a silent bias.
+
+    Raises CalibrationError for physically impossible fits: C <= 0, A < 0, C outside
+    [1/f, f] x 0.5 rho c_d A of the data sheet (f = ``aero_tolerance_factor``), or a negative
+    road load inside the fitted speed range.
+    """
+    if not intervals:
+        raise CalibrationError(f"no coast-down segment found; need {MANOEUVRE_HELP['coastdown']}")
+    notes: list[str] = []
+    n = len(intervals)
+    segment_a, (b, c), covariance, residual = fit_road_load_segments(intervals, reference_mass_kg,
+                                                                     rotating_mass_factor, grade_shape)
+    directions = np.array([block.direction for block in intervals])
+    averaging = np.zeros(n)
+    if np.any(directions == 1) and np.any(directions == -1) and np.all(directions != 0):
+        # Directions known (U-turns inside the logs): mean of the two direction means.
+        groups = [np.flatnonzero(directions == d) for d in (1, -1)]
+        for group in groups:
+            averaging[group] = 0.5 / group.size
+        pairs = [np.flatnonzero(averaging)]
+        how = f"{groups[0].size} + {groups[1].size} segments in opposite directions averaged"
+    elif n >= 2:
+        # Directions unknown (one run per log): consecutive segments are a run pair, as SAE J2263
+        # drives them; A is the mean of the pair means, its spread their scatter.
+        pairs = [np.arange(k, k + 2) for k in range(0, n - 1, 2)]
+        for pair in pairs:
+            averaging[pair] = 0.5 / len(pairs)
+        how = f"{n} segments of unknown direction taken as {len(pairs)} consecutive run pair(s)"
+        if n % 2:
+            how += f" (the last, {intervals[-1].source}, unpaired and left out of A)"
+    else:
+        averaging[:] = 1.0
+        pairs = []
+        how = "one segment, no opposite run: the grade is not cancelled"
+    a = float(averaging @ segment_a)
+    # Linear map from [A_1..A_n, B, C] to [A, B, C].
+    transform = np.zeros((3, n + 2))
+    transform[0, :n] = averaging
+    transform[1, n] = transform[2, n + 1] = 1.0
+    fit_covariance = transform @ covariance @ transform.T
+    pair_means = np.array([segment_a[pair].mean() for pair in pairs])
+    if pair_means.size >= 2:
+        between = float(np.var(pair_means, ddof=1)) / pair_means.size
+        fit_covariance[0, 0] = max(fit_covariance[0, 0], between)
+    elif np.all(directions == 0):
+        notes.append("coast-down: fewer than two run pairs; A's uncertainty does not include pair-to-pair "
+                     "variation of grade and wind")
+    spread = float(np.ptp(segment_a)) if n > 1 else 0.0
+    notes.append(f"coast-down: {how}; per-segment A spans {spread:.1f} N (grade, wind, mass)")
+    speeds, forces, masses = [], [], []
+    for index, block in enumerate(intervals):
+        scale = block.mass_kg / reference_mass_kg
+        force = _interval_forces(block, rotating_mass_factor, grade_shape)
+        # Shown at the reference mass with the segment's own A_s replaced by the average A.
+        aero = c * block.mean_speed_sq_m2ps2
+        speeds.append(block.mean_speed_mps)
+        forces.append((force - aero) / scale - (segment_a[index] - a) + aero)
+        masses.append(block.mass_kg * block.grade_acceleration_mps2)
+    grade_all = np.concatenate(masses)
+    dof = max(residual.size - (n + 2), 1)
+    fit = RoadLoadFit(
+        coefficients=(a, float(b), float(c)), covariance=fit_covariance, reference_mass_kg=float(reference_mass_kg),
+        n_segments=n, duration_s=float(sum(block.end_s - block.start_s for block in intervals)), direction=0,
+        speed_mps=np.concatenate(speeds), force_N=np.concatenate(forces),
+        residual_std_N=float(np.sqrt(residual @ residual / dof)),
+        grade_force_N=float(np.nanmean(grade_all)) if np.any(np.isfinite(grade_all)) else float("nan"))
+    per_direction = []
+    for d in (1, -1):
+        members = [block for block in intervals if block.direction == d]
+        if members and len(members) < n:
+            a_s, (b_d, c_d), cov_d, res_d = fit_road_load_segments(members, reference_mass_kg,
+                                                                   rotating_mass_factor, grade_shape)
+            k = len(members)
+            t = np.zeros((3, k + 2))
+            t[0, :k] = 1.0 / k
+            t[1, k] = t[2, k + 1] = 1.0
+            per_direction.append(RoadLoadFit(
+                (float(np.mean(a_s)), float(b_d), float(c_d)), t @ cov_d @ t.T, float(reference_mass_kg), k,
+                float(sum(m.end_s - m.start_s for m in members)), d, np.array([]), np.array([]),
+                float(np.sqrt(res_d @ res_d / max(res_d.size - k - 2, 1)))))
+    validate_road_load(fit, sheet, aero_tolerance_factor)
+    return CoastdownResult(fit, tuple(per_direction), tuple(float(x) for x in segment_a), tuple(notes))
+
+
+def validate_road_load(fit: RoadLoadFit, sheet: VehicleDataSheet, aero_tolerance_factor: float = 2.0) -> None:
+    """Reject physically impossible road-load coefficients with what was found and what was expected."""
+    a, b, c = fit.coefficients
+    expected_c = 0.5 * AIR_DENSITY * sheet.aero_drag_area_m2  # [N/(m/s)^2], aerodynamic drag of the data sheet
+    if c <= 0:
+        raise CalibrationError(f"coast-down fit gives C = {c:.3f} N/(m/s)^2 (negative drag); expected about "
+                               f"{expected_c:.3f} = 0.5 rho c_d A of the data sheet; check the speed signal "
+                               "and that the segments are true coast-downs")
+    if not (expected_c / aero_tolerance_factor <= c <= expected_c * aero_tolerance_factor):
+        raise CalibrationError(f"coast-down fit gives C = {c:.3f} N/(m/s)^2, expected {expected_c:.3f} "
+                               f"(0.5 rho c_d A of the data sheet) within a factor {aero_tolerance_factor:g}")
+    if a < 0:
+        raise CalibrationError(f"coast-down fit gives A = {a:.1f} N (negative rolling resistance); expected "
+                               f"about {0.01 * fit.reference_mass_kg * STANDARD_GRAVITY:.0f} N (c_r = 0.01)")
+    speed = np.linspace(np.min(fit.speed_mps), np.max(fit.speed_mps), 50)
+    if np.any(fit.force(speed) <= 0):
+        raise CalibrationError(f"coast-down fit gives a negative road load inside "
+                               f"{speed[0]:.1f}-{speed[-1]:.1f} m/s (A={a:.1f}, B={b:.2f}, C={c:.3f})")
+
+
+# --------------------------------------------------------------------------- cruise, eq. 6
+def converter_torque_ratio(frame: pd.DataFrame, sheet: VehicleDataSheet) -> np.ndarray:
+    """R_TC per sample [1]: 1 with the lock-up clutch closed, else R_TC(SR), SR = omega_turbine / omega_E.
+
+    NaN where the converter state or speeds are unknown (eq. 6 of the paper).
+    """
+    state = lockup_state(frame)
+    ratio = np.full(len(frame), np.nan)
+    ratio[state == 1] = 1.0
+    if "turbine_speed" in frame.columns and "engine_speed" in frame.columns:
+        speed_ratio = frame["turbine_speed"].to_numpy(dtype=float) / frame["engine_speed"].to_numpy(dtype=float)
+        open_ = (state == 0) & np.isfinite(speed_ratio)
+        ratio[open_] = sheet.torque_ratio(np.clip(speed_ratio[open_], 0.0, 1.0))
+    return ratio
+
+
+def wheel_drive_force(frame: pd.DataFrame, sheet: VehicleDataSheet, gear: np.ndarray | int,
+                      torque_lag_s: float = 0.0) -> np.ndarray:
+    """T_Eout R_TC i_TM i_FD / r_eff [N] per sample (right-hand side of eq. 6 of the paper).
+
+    ``engine_torque`` (T_Ein) stands for T_Eout: at steady engine speed they are equal (eq. 1);
+    in eq. 7 the engine's own inertia then belongs to the fitted equivalent inertia.
+    ``torque_lag_s`` [s]: delay of the torque signal, compensated by reading it that much later.
+    """
+    torque = frame["engine_torque"].to_numpy(dtype=float)
+    if torque_lag_s:
+        time = np.asarray(frame.index, dtype=float)
+        torque = np.interp(time + torque_lag_s, time, torque, right=np.nan)
+    gears = np.broadcast_to(np.asarray(gear), torque.shape)
+    ratios = np.array([np.nan, *sheet.gear_ratios])
+    valid = (gears >= 1) & (gears <= len(sheet.gear_ratios))
+    gear_ratio = np.where(valid, ratios[np.clip(gears, 0, len(sheet.gear_ratios))], np.nan)
+    return torque * converter_torque_ratio(frame, sheet) * gear_ratio * sheet.final_drive_ratio \
+        / sheet.tire_effective_radius_m
+
+
+@dataclass(frozen=True)
+class CruiseMeasurement:
+    """One cruise segment through eq. 6.
+
+    Attributes:
+        segment: the cruise. mass_kg: test mass [kg].
+        speed_mps: mean speed [m/s]. total_resistance_N: mean R_total of eq. 6 [N].
+        road_load_N: F_RL at that speed and mass [N]. acceleration_force_N: m mean(dv/dt) [N].
+        grade_force_N: m (mean accelerometer - mean dv/dt) [N] (NaN without accelerometer).
+        friction_N: R_total - road load - acceleration force [N], grade not yet corrected.
+        std_N: standard error of the segment's mean force (1 s correlation time) [N].
+    """
+
+    segment: Segment
+    mass_kg: float
+    speed_mps: float
+    total_resistance_N: float
+    road_load_N: float
+    acceleration_force_N: float
+    grade_force_N: float
+    friction_N: float
+    std_N: float
+
+
+def measure_cruise(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, road_load: RoadLoad,
+                   mass_kg: float, criteria: SegmentCriteria | None = None) -> CruiseMeasurement:
+    """Eq. 6 of the paper over one steady cruise: R_total and friction loss = R_total - F_RL(v, m) - m dv/dt."""
+    criteria = criteria or SegmentCriteria()
+    time = np.asarray(frame.index, dtype=float)
+    dt = sample_interval(frame)
+    inside = (time >= segment.start_s) & (time <= segment.end_s)
+    speed, derivative = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
+    drive = wheel_drive_force(frame, sheet, segment.gear)[inside]
+    v = speed[inside]
+    ok = np.isfinite(drive) & np.isfinite(v)
+    if ok.sum() < 10:
+        raise CalibrationError(f"{segment.source}: cruise {segment.start_s:.1f} s has no valid torque/speed samples")
+    total = float(np.mean(drive[ok]))
+    road = float(np.mean(road_load.force(v[ok], mass_kg)))
+    acceleration_force = mass_kg * float(np.nanmean(derivative[inside]))
+    grade = float("nan")
+    if "longitudinal_acceleration" in frame.columns:
+        accelerometer = frame["longitudinal_acceleration"].to_numpy(dtype=float)[inside]
+        if np.any(np.isfinite(accelerometer)):
+            grade = mass_kg * float(np.nanmean(accelerometer) - np.nanmean(derivative[inside]))
+    independent = max(1.0, segment.duration_s / 1.0)  # torque and speed wander with ~1 s correlation
+    return CruiseMeasurement(segment, mass_kg, float(np.mean(v[ok])), total, road, acceleration_force, grade,
+                             total - road - acceleration_force, float(np.std(drive[ok]) / np.sqrt(independent)))
+
+
+def _speed_groups(speeds: np.ndarray, tolerance_mps: float) -> list[np.ndarray]:
+    order = np.argsort(speeds)
+    groups: list[list[int]] = []
+    for index in order:
+        if groups and speeds[index] - speeds[groups[-1][-1]] <= tolerance_mps:
+            groups[-1].append(int(index))
+        else:
+            groups.append([int(index)])
+    return [np.asarray(group) for group in groups]
+
+
+@dataclass(frozen=True)
+class GearFrictionDetail:
+    """Per-speed detail of a gear's friction: directions used and grade handling."""
+
+    gear: int
+    speed_mps: float
+    force_N: float
+    std_N: float
+    n_segments: int
+    grade_handling: str
+
+
+def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadLoadFit | None = None,
+                      speed_tolerance_mps: float = 1.5) -> tuple[list[GearFriction], list[GearFrictionDetail]]:
+    """Friction loss per gear and speed from cruise measurements (eq. 6 minus road load).
+
+    Cruises within ``speed_tolerance_mps`` [m/s] of each other form one speed point.  In a point
+    with both directions, the per-direction means are averaged (the grade cancels); otherwise the
+    accelerometer's grade force is subtracted and its size added to the uncertainty.  The standard
+    error combines the scatter between segments (or, for one segment, its own noise) with the road
+    load's standard error at that speed and mass.
+    """
+    gears: list[GearFriction] = []
+    details: list[GearFrictionDetail] = []
+    for gear in sorted({m.segment.gear for m in measurements}):
+        in_gear = [m for m in measurements if m.segment.gear == gear]
+        speeds = np.array([m.speed_mps for m in in_gear])
+        points = []
+        for group in _speed_groups(speeds, speed_tolerance_mps):
+            members = [in_gear[i] for i in group]
+            by_direction = {d: [m for m in members if m.segment.direction == d] for d in (1, -1)}
+            if by_direction[1] and by_direction[-1]:
+                means = [np.mean([m.friction_N for m in by_direction[d]]) for d in (1, -1)]
+                force = float(np.mean(means))
+                handling = "directions averaged"
+                grade_var = 0.0
+            else:
+                corrections = [m.grade_force_N if np.isfinite(m.grade_force_N) else 0.0 for m in members]
+                force = float(np.mean([m.friction_N - g for m, g in zip(members, corrections, strict=True)]))
+                handling = "accelerometer grade correction" if any(corrections) else "no grade correction"
+                grade_var = float(np.mean(corrections)) ** 2
+            values = np.array([m.friction_N for m in members])
+            if len(members) >= 3:
+                scatter = float(np.std(values, ddof=1) / np.sqrt(len(members)))
+            else:
+                scatter = float(np.sqrt(np.mean([m.std_N ** 2 for m in members]) / len(members)))
+                if len(members) == 2:
+                    scatter = max(scatter, float(abs(values[0] - values[1]) / 2))
+            speed = float(np.mean([m.speed_mps for m in members]))
+            mass = float(np.mean([m.mass_kg for m in members]))
+            road_var = 0.0
+            if road_fit is not None:
+                road_var = float(road_fit.force_std(speed)) ** 2 * max(1.0, mass / road_fit.reference_mass_kg) ** 2
+            std = float(np.sqrt(scatter ** 2 + road_var + grade_var))
+            points.append((speed, force, std, len(members), sum(m.segment.duration_s for m in members)))
+            details.append(GearFrictionDetail(gear, speed, force, std, len(members), handling))
+        gears.append(GearFriction(
+            gear=gear, speed_mps=tuple(p[0] for p in points), force_N=tuple(p[1] for p in points),
+            std_N=tuple(p[2] for p in points), n_segments=int(sum(p[3] for p in points)),
+            duration_s=float(sum(p[4] for p in points))))
+    return gears, details
+
+
+# --------------------------------------------------------------------------- orchestration
+@dataclass(frozen=True)
+class LogInput:
+    """One canonical log with what the calibration needs to know about it.
+
+    Attributes:
+        frame: canonical DataFrame. source: its name. mass_kg: test mass during the log [kg].
+    """
+
+    frame: pd.DataFrame
+    source: str
+    mass_kg: float
+
+
+@dataclass(frozen=True)
+class FrictionResult:
+    """Everything ``calib friction`` found: the calibration plus the evidence."""
+
+    calibration: FrictionCalibration
+    coastdown: CoastdownResult
+    coastdown_intervals: tuple[CoastdownIntervals, ...]
+    cruises: tuple[CruiseMeasurement, ...]
+    details: tuple[GearFrictionDetail, ...]
+    used: tuple[Segment, ...]
+    rejected: tuple = ()
+    notes: tuple[str, ...] = ()
+    extra: dict = field(default_factory=dict)
+
+
+def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, reference_mass_kg: float | None = None,
+                       criteria: SegmentCriteria | None = None,
+                       rotating_mass_factor: float = DEFAULT_ROTATING_MASS_FACTOR,
+                       sources: Sequence[SourceFile] = (), gears: Sequence[int] | None = None,
+                       min_cruises_per_gear: int = 1) -> FrictionResult:
+    """Road load (SAE J2263) from the coast-downs, then friction loss per gear (eq. 6) from the cruises.
+
+    Args:
+        logs: canonical logs with their test masses.
+        sheet: the data sheet. reference_mass_kg: mass the road load is expressed at [kg]
+            (default: the coast-downs' mean test mass).
+        gears: gears that must be calibrated (error naming the missing ones); default: whatever
+            the cruises cover.
+    """
+    from calib.segments import find_coastdowns, find_cruises
+
+    criteria = criteria or SegmentCriteria()
+    used: list[Segment] = []
+    rejected: list = []
+    intervals: list[CoastdownIntervals] = []
+    cruise_segments: list[tuple[LogInput, Segment]] = []
+    for log in logs:
+        coasts, coast_rejects = find_coastdowns(log.frame, sheet, log.source, criteria)
+        rejected += coast_rejects
+        for segment in coasts:
+            intervals.append(coastdown_intervals(log.frame, segment, sheet, log.mass_kg, criteria=criteria))
+            used.append(segment)
+        cruises, cruise_rejects = find_cruises(log.frame, sheet, log.source, criteria)
+        rejected += cruise_rejects
+        cruise_segments += [(log, segment) for segment in cruises]
+    if not intervals:
+        raise CalibrationError(f"no usable coast-down in {len(logs)} log(s) ({len(rejected)} candidates rejected); "
+                               f"need {MANOEUVRE_HELP['coastdown']}")
+    if reference_mass_kg is None:
+        reference_mass_kg = float(np.mean([block.mass_kg for block in intervals]))
+    coast = fit_road_load(intervals, sheet, reference_mass_kg, rotating_mass_factor)
+    notes = list(coast.notes)
+    road = coast.fit.road_load()
+    road = RoadLoad(**{**road.__dict__, "ab_cov": float(coast.fit.covariance[0, 1]),
+                       "ac_cov": float(coast.fit.covariance[0, 2]), "bc_cov": float(coast.fit.covariance[1, 2])})
+    measurements = []
+    for log, segment in cruise_segments:
+        measurements.append(measure_cruise(log.frame, segment, sheet, road, log.mass_kg, criteria))
+        used.append(segment)
+    if not measurements:
+        raise CalibrationError(f"no steady cruise in a fixed gear found in {len(logs)} log(s); need "
+                               f"{MANOEUVRE_HELP['cruise']}")
+    gear_frictions, details = friction_per_gear(measurements, coast.fit)
+    calibrated = {g.gear for g in gear_frictions if g.n_segments >= min_cruises_per_gear}
+    if gears is not None and (missing := sorted(set(gears) - calibrated)):
+        raise CalibrationError(f"no steady cruise found in gear(s) {missing} (found {sorted(calibrated)}); need "
+                               f"{MANOEUVRE_HELP['cruise']}")
+    calibration = FrictionCalibration(road_load=road, gears=tuple(gear_frictions), sources=tuple(sources))
+    return FrictionResult(calibration, coast, tuple(intervals), tuple(measurements), tuple(details),
+                          tuple(used), tuple(rejected), tuple(notes))
+
+
+def friction_json(calibration: FrictionCalibration) -> dict:
+    """The --json summary: road-load coefficients and a list of {gear, speed_mps, force_N, std_N}."""
+    road = calibration.road_load
+    return {
+        "road_load": {"a_N": road.a_N, "b_N_per_mps": road.b_N_per_mps, "c_N_per_mps2": road.c_N_per_mps2,
+                      "reference_mass_kg": road.reference_mass_kg, "a_std_N": road.a_std_N,
+                      "b_std_N_per_mps": road.b_std_N_per_mps, "c_std_N_per_mps2": road.c_std_N_per_mps2},
+        "friction": [{"gear": g.gear, "speed_mps": v, "force_N": f, "std_N": s}
+                     for g in calibration.gears for v, f, s in zip(g.speed_mps, g.force_N, g.std_N, strict=True)],
+    }
+
+
+def masses_from_manifest(rows: Sequence[Mapping[str, str]], nominal_mass_kg: float) -> list[float]:
+    """Test mass per manifest row [kg]: ``true_mass_kg`` (the weighed mass) if given, else nominal + extra load."""
+    out = []
+    for row in rows:
+        weighed = str(row.get("true_mass_kg", "") or "").strip()
+        extra = str(row.get("extra_load_kg", "") or "").strip()
+        out.append(float(weighed) if weighed else nominal_mass_kg + (float(extra) if extra else 0.0))
+    return out

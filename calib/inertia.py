@@ -1,0 +1,356 @@
+"""Equivalent powertrain inertia per gear from constant-acceleration runs (eq. 7 of the paper).
+
+    T_I = (T_Eout R_TC i_TM i_FD - r_eff R_total) - m a_x r_eff                        (eq. 7)
+
+T_I [N*m] is the torque at the wheels that accelerates the rotating parts; with everything
+rigidly coupled it is J_eq a_x / r_eff, so the regression of T_I / r_eff [N] on a_x [m/s^2] over
+many windows has the slope m_eq = J_eq / r_eff^2 [kg], the equivalent mass of the gear.
+
+Choices, each stated where it is made:
+- the logged ``engine_torque`` is T_Ein (before the engine's own inertia); it stands for T_Eout,
+  so the engine's inertia is part of the fitted J_eq (as the paper's T_I also absorbs it);
+- a_x is the wheel-speed derivative (free axle); the ``m a_x r_eff`` term uses the accelerometer
+  (a_x + g sin(grade)) when logged, so that a grade does not enter T_I; its bias is a constant
+  offset that the regression's intercept absorbs, as do constant errors of the friction loss;
+- the torque and acceleration signals have different delays: :func:`estimate_torque_lag` finds
+  their relative lag from the cross-correlation of their time derivatives, and the torque is read
+  that much later before eq. 7 is evaluated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy.signal import savgol_filter
+
+from calib.errors import CalibrationError
+from calib.friction import LogInput, wheel_drive_force
+from calib.results import FrictionCalibration, GearInertia, InertiaCalibration, SourceFile
+from calib.segments import (
+    MANOEUVRE_HELP,
+    RejectedSegment,
+    Segment,
+    SegmentCriteria,
+    _fixed_gear_runs,
+    find_constant_accelerations,
+    sample_interval,
+    smooth_derivative,
+    wheel_speed,
+)
+from calib.vehicle import VehicleDataSheet
+
+
+# --------------------------------------------------------------------------- lag
+@dataclass(frozen=True)
+class LagEstimate:
+    """Relative delay of the engine-torque signal behind the acceleration [s] and how clear it is.
+
+    Attributes:
+        lag_s: positive when the torque arrives later [s].
+        correlation: normalised cross-correlation at the peak [1] (near 1: a clear peak).
+        n_samples: samples that entered the correlation.
+        lags_s, correlations: the whole curve, for plots.
+    """
+
+    lag_s: float
+    correlation: float
+    n_samples: int
+    lags_s: np.ndarray
+    correlations: np.ndarray
+
+
+def _fixed_gear_mask(frame: pd.DataFrame, criteria: SegmentCriteria, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    gear = np.zeros(len(frame), dtype=int)
+    mask = np.zeros(len(frame), dtype=bool)
+    for start, stop, run_gear, _lockup in _fixed_gear_runs(frame, criteria):
+        if stop - start > 2 * margin:
+            mask[start + margin: stop - margin] = True
+            gear[start:stop] = run_gear
+    return mask, gear
+
+
+def estimate_torque_lag(logs: Sequence[LogInput], sheet: VehicleDataSheet, max_lag_s: float = 0.3,
+                        criteria: SegmentCriteria | None = None) -> LagEstimate:
+    """Lag of the torque signal behind the acceleration, from the cross-correlation of derivatives.
+
+    Over fixed-gear stretches (no shift, no brake), the drive force F = T_E R_TC i_TM i_FD / r_eff
+    (eq. 6's right-hand side) and the wheel-speed acceleration are differentiated by the same
+    Savitzky-Golay filter (so the filter adds no relative delay); the lag maximising
+    sum dF(t + lag) * da(t) / (|dF| |da|) is refined by a parabola through the peak.
+    """
+    criteria = criteria or SegmentCriteria()
+    window_s = criteria.derivative_window_s
+    lags = None
+    numerators = denominators_f = denominators_a = None
+    total = 0
+    interval = None
+    for log in logs:
+        frame = log.frame
+        dt = sample_interval(frame)
+        if interval is None:
+            interval = dt
+            steps = round(max_lag_s / dt)
+            lags = np.arange(-steps, steps + 1)
+            numerators = np.zeros(lags.size)
+            denominators_f = np.zeros(lags.size)
+            denominators_a = np.zeros(lags.size)
+        window = max(5, round(window_s / dt) | 1)
+        margin = window // 2  # the filter's edge samples see outside the stretch
+        mask, gear = _fixed_gear_mask(frame, criteria, margin)
+        if mask.sum() < 4 * window:
+            continue
+        force = wheel_drive_force(frame, sheet, gear)
+        speed = wheel_speed(frame, "free", sheet)
+        good = np.isfinite(force) & np.isfinite(speed)
+        force = np.where(good, force, 0.0)
+        speed = np.interp(np.arange(speed.size), np.flatnonzero(np.isfinite(speed)), speed[np.isfinite(speed)])
+        dforce = savgol_filter(force, window, 3, deriv=1, delta=dt)
+        jerk = savgol_filter(speed, window, 3, deriv=2, delta=dt)
+        usable = mask & good
+        for index, lag in enumerate(lags):
+            shifted = np.roll(usable, -lag) & usable
+            if lag > 0:
+                shifted[-lag:] = False
+            elif lag < 0:
+                shifted[:-lag] = False
+            idx = np.flatnonzero(shifted)
+            f = dforce[idx + lag]
+            a = jerk[idx]
+            numerators[index] += float(f @ a)
+            denominators_f[index] += float(f @ f)
+            denominators_a[index] += float(a @ a)
+        total += int(usable.sum())
+    if lags is None or total == 0 or not np.any(denominators_f):
+        raise CalibrationError("cannot estimate the torque lag: no fixed-gear stretch with torque and wheel "
+                               f"speeds; need {MANOEUVRE_HELP['constant_accel']}")
+    correlations = numerators / np.sqrt(np.maximum(denominators_f * denominators_a, 1e-300))
+    peak = int(np.argmax(correlations))
+    refined = float(lags[peak])
+    if 0 < peak < lags.size - 1:
+        left, centre, right = correlations[peak - 1: peak + 2]
+        curvature = left - 2 * centre + right
+        if curvature < 0:
+            refined += 0.5 * (left - right) / curvature
+    return LagEstimate(refined * interval, float(correlations[peak]), total, lags * interval, correlations)
+
+
+# --------------------------------------------------------------------------- eq. 7 per window
+@dataclass(frozen=True)
+class InertiaWindow:
+    """One constant-acceleration window through eq. 7.
+
+    Attributes:
+        segment: the window. mass_kg: test mass [kg].
+        acceleration_mps2: mean a_x from the wheel speeds [m/s^2].
+        inertia_force_N: mean T_I / r_eff of eq. 7 [N].
+        speed_mps: mean speed [m/s].
+    """
+
+    segment: Segment
+    mass_kg: float
+    acceleration_mps2: float
+    inertia_force_N: float
+    speed_mps: float
+
+
+def inertia_torque(drive_force_N: np.ndarray, total_resistance_N: np.ndarray, mass_kg: float,
+                   mass_acceleration_mps2: np.ndarray, tire_effective_radius_m: float) -> np.ndarray:
+    """Eq. 7 of the paper: T_I = (T_Eout R_TC i_TM i_FD - r_eff R_total) - m a_x r_eff [N*m].
+
+    Args:
+        drive_force_N: T_Eout R_TC i_TM i_FD / r_eff [N].
+        total_resistance_N: R_total = road load + friction loss [N].
+        mass_kg: vehicle mass [kg].
+        mass_acceleration_mps2: a_x in the m a_x term [m/s^2] (the accelerometer adds the grade).
+        tire_effective_radius_m: r_eff [m].
+    """
+    r = tire_effective_radius_m
+    return (drive_force_N * r - r * total_resistance_N) - mass_kg * mass_acceleration_mps2 * r
+
+
+def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
+                   mass_kg: float, torque_lag_s: float = 0.0, use_accelerometer: bool = True,
+                   criteria: SegmentCriteria | None = None) -> InertiaWindow:
+    """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window."""
+    criteria = criteria or SegmentCriteria()
+    time = np.asarray(frame.index, dtype=float)
+    dt = sample_interval(frame)
+    inside = (time >= segment.start_s) & (time <= segment.end_s)
+    speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
+    drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s)
+    resistance = friction.total_resistance(segment.gear, np.nan_to_num(speed), mass_kg)
+    mass_acceleration = acceleration
+    if use_accelerometer and "longitudinal_acceleration" in frame.columns:
+        accelerometer = frame["longitudinal_acceleration"].to_numpy(dtype=float)
+        if np.isfinite(accelerometer[inside]).mean() > 0.8:
+            mass_acceleration = accelerometer
+    torque = inertia_torque(drive, resistance, mass_kg, mass_acceleration, sheet.tire_effective_radius_m)
+    ok = inside & np.isfinite(torque) & np.isfinite(acceleration)
+    if ok.sum() < 10:
+        raise CalibrationError(f"{segment.source}: window {segment.start_s:.1f} s has no valid samples")
+    return InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])),
+                         float(np.mean(torque[ok])) / sheet.tire_effective_radius_m, float(np.mean(speed[ok])))
+
+
+# --------------------------------------------------------------------------- regression
+@dataclass(frozen=True)
+class InertiaRegression:
+    """T_I / r_eff = m_eq a_x + c per gear: slope, intercept, their errors and the linearity check.
+
+    Attributes:
+        gear. equivalent_mass_kg: slope m_eq [kg]. std_kg: its standard error [kg].
+        intercept_N: c [N] (accelerometer bias times m, constant friction error). r_squared [1].
+        curvature_t: t-statistic of a quadratic term added to the fit [1] (|t| > 3: not linear).
+        acceleration_mps2, inertia_force_N: the window data [m/s^2], [N].
+        through_origin: True when the windows did not spread enough in a_x for an intercept.
+        curvature_effect: size of the quadratic term at the largest a_x relative to the linear
+            prediction there [1] (a significant but tiny curvature is no reason to worry).
+    """
+
+    gear: int
+    equivalent_mass_kg: float
+    std_kg: float
+    intercept_N: float
+    r_squared: float
+    curvature_t: float
+    acceleration_mps2: np.ndarray
+    inertia_force_N: np.ndarray
+    n_windows: int
+    duration_s: float
+    through_origin: bool
+    curvature_effect: float = 0.0
+
+
+def regress_inertia(windows: Sequence[InertiaWindow], gear: int, min_windows: int = 3,
+                    min_acceleration_spread_mps2: float = 0.2) -> InertiaRegression:
+    """Least squares of T_I / r_eff on a_x over the windows of one gear (eq. 7), weighted by duration.
+
+    With fewer than ``min_windows`` windows, or accelerations spanning less than
+    ``min_acceleration_spread_mps2`` [m/s^2], the slope through the origin is used and marked.
+    """
+    if not windows:
+        raise CalibrationError(f"gear {gear}: no constant-acceleration window; need {MANOEUVRE_HELP['constant_accel']}")
+    x = np.array([w.acceleration_mps2 for w in windows])
+    y = np.array([w.inertia_force_N for w in windows])
+    weight = np.array([w.segment.duration_s for w in windows])
+    weight = weight / weight.mean()
+    with_intercept = len(windows) >= min_windows and np.ptp(x) >= min_acceleration_spread_mps2
+    design = np.stack([x, np.ones_like(x)], axis=1) if with_intercept else x[:, None]
+    sw = np.sqrt(weight)
+    coefficients, *_ = np.linalg.lstsq(design * sw[:, None], y * sw, rcond=None)
+    residual = y - design @ coefficients
+    dof = len(windows) - design.shape[1]
+    if dof > 0:
+        sigma2 = float(np.sum(weight * residual**2)) / dof
+        covariance = sigma2 * np.linalg.pinv((design * sw[:, None]).T @ (design * sw[:, None]))
+        std = float(np.sqrt(covariance[0, 0]))
+    else:
+        std = float("nan")
+    mean_y = np.average(y, weights=weight)
+    total = float(np.sum(weight * (y - mean_y) ** 2))
+    r_squared = 1.0 - float(np.sum(weight * residual**2)) / total if total > 0 else float("nan")
+    curvature_t = float("nan")
+    curvature_effect = 0.0
+    if with_intercept and len(windows) >= 5:
+        quadratic = np.stack([x, np.ones_like(x), x * x], axis=1) * sw[:, None]
+        q_coef, *_ = np.linalg.lstsq(quadratic, y * sw, rcond=None)
+        q_res = y * sw - quadratic @ q_coef
+        q_sigma2 = float(q_res @ q_res) / (len(windows) - 3)
+        q_cov = q_sigma2 * np.linalg.pinv(quadratic.T @ quadratic)
+        curvature_t = float(q_coef[2] / np.sqrt(q_cov[2, 2])) if q_cov[2, 2] > 0 else float("nan")
+        a_max = float(np.max(np.abs(x)))
+        linear = abs(coefficients[0] * a_max + coefficients[1])
+        curvature_effect = float(abs(q_coef[2]) * a_max**2 / linear) if linear > 0 else float("inf")
+    return InertiaRegression(gear, float(coefficients[0]), std,
+                             float(coefficients[1]) if with_intercept else 0.0, r_squared, curvature_t, x, y,
+                             len(windows), float(sum(w.segment.duration_s for w in windows)), not with_intercept,
+                             curvature_effect)
+
+
+# --------------------------------------------------------------------------- orchestration
+@dataclass(frozen=True)
+class InertiaResult:
+    """Everything ``calib inertia`` found: the calibration plus the evidence."""
+
+    calibration: InertiaCalibration
+    lag: LagEstimate
+    regressions: tuple[InertiaRegression, ...]
+    windows: tuple[InertiaWindow, ...]
+    rejected: tuple = ()
+    notes: tuple[str, ...] = ()
+
+
+def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, friction: FrictionCalibration,
+                      mass_kg: float | None = None, criteria: SegmentCriteria | None = None,
+                      gears: Sequence[int] | None = None, torque_lag_s: float | None = None,
+                      use_accelerometer: bool = True, sources: Sequence[SourceFile] = (),
+                      min_windows: int = 3) -> InertiaResult:
+    """Lag estimate, constant-acceleration windows and the eq. 7 regression per gear.
+
+    Args:
+        logs: canonical logs with test masses; ``mass_kg`` [kg] overrides them all.
+        friction: the ``calib friction`` result (R_total of eq. 6 per gear and speed).
+        gears: gears that must be calibrated (default: those with friction and windows).
+        torque_lag_s: a known lag [s]; None estimates it.
+    """
+    criteria = criteria or SegmentCriteria()
+    if mass_kg is not None:
+        logs = [LogInput(log.frame, log.source, mass_kg) for log in logs]
+    lag = estimate_torque_lag(logs, sheet, criteria=criteria) if torque_lag_s is None else \
+        LagEstimate(torque_lag_s, float("nan"), 0, np.array([]), np.array([]))
+    notes = [f"torque lag {lag.lag_s * 1000:+.0f} ms (peak correlation {lag.correlation:.2f})"]
+    calibrated_friction = {g.gear for g in friction.gears}
+    windows: list[InertiaWindow] = []
+    rejected: list = []
+    for log in logs:
+        found, rejects = find_constant_accelerations(log.frame, sheet, log.source, criteria, gears)
+        rejected += rejects
+        for segment in found:
+            if segment.gear not in calibrated_friction:
+                rejected.append(RejectedSegment("constant_accel", log.source, segment.start_s, segment.end_s,
+                                                f"gear {segment.gear} has no friction calibration"))
+                continue
+            windows.append(measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s,
+                                          use_accelerometer, criteria))
+    wanted = sorted(set(gears) if gears is not None else {w.segment.gear for w in windows})
+    if not windows:
+        raise CalibrationError(f"no constant-acceleration window in {len(logs)} log(s) "
+                               f"({len(rejected)} candidates rejected); need {MANOEUVRE_HELP['constant_accel']}")
+    regressions = []
+    missing = []
+    for gear in wanted:
+        in_gear = [w for w in windows if w.segment.gear == gear]
+        if not in_gear:
+            missing.append(gear)
+            continue
+        regression = regress_inertia(in_gear, gear, min_windows)
+        if regression.through_origin:
+            notes.append(f"gear {gear}: {regression.n_windows} window(s) with a_x spread "
+                         f"{np.ptp(regression.acceleration_mps2):.2f} m/s^2: slope through the origin "
+                         f"(constant biases not separated); add runs at other throttle levels")
+        if np.isfinite(regression.curvature_t) and abs(regression.curvature_t) > 3 \
+                and regression.curvature_effect > 0.02:
+            notes.append(f"gear {gear}: T_I is not linear in a_x (quadratic term t = {regression.curvature_t:.1f})")
+        if regression.equivalent_mass_kg <= 0:
+            raise CalibrationError(f"gear {gear}: equivalent mass {regression.equivalent_mass_kg:.0f} kg <= 0 "
+                                   "(expected a positive inertia); check the friction calibration and the mass")
+        regressions.append(regression)
+    if missing:
+        raise CalibrationError(f"no constant-acceleration window in gear(s) {missing}; need "
+                               f"{MANOEUVRE_HELP['constant_accel']}")
+    reference_mass = float(np.mean([w.mass_kg for w in windows]))
+    calibration = InertiaCalibration(
+        gears=tuple(GearInertia(r.gear, r.equivalent_mass_kg, r.std_kg, r.r_squared, r.n_windows, r.duration_s)
+                    for r in regressions),
+        reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources))
+    return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes))
+
+
+def inertia_json(calibration: InertiaCalibration) -> dict:
+    """The --json summary: a list of {gear, equivalent_mass_kg, std_kg} plus the lag."""
+    return {"torque_lag_s": calibration.torque_lag_s, "reference_mass_kg": calibration.reference_mass_kg,
+            "inertia": [{"gear": g.gear, "equivalent_mass_kg": g.equivalent_mass_kg, "std_kg": g.std_kg}
+                        for g in calibration.gears]}

@@ -1,0 +1,257 @@
+"""The longitudinal model the mass estimators fit: eq. 1-5 of the paper as pure functions.
+
+Eq. 5 of the paper, ``m a_x = F_w - R_rolling - R_aero``, becomes, with the calibrated road load
+(``F_RL = (A + B v) m / m_ref + C v^2``, SAE J2263 form, A and B mass-proportional), the calibrated
+powertrain friction ``F_fric(gear, v)`` (eq. 6) and road grade ``theta``::
+
+    m (a_x + g sin(theta) + (A + B v) / m_ref) = F_w - C v^2 - F_fric(gear, v)
+
+The mass-proportional rolling part sits on the mass side because the mass is the unknown.  The
+accelerometer reads ``a_x + g sin(theta)`` (glossary), so with it in the regressor the grade is
+included without being known.  The wheel-speed derivative reads ``a_x`` alone; it drives the
+rotating parts (eq. 4 and eq. 7: ``m_eq a_x``), and its difference from the accelerometer observes
+the grade.
+
+Everything here computes on arrays in SI units; nothing opens a file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import signal as sps
+
+from calib.results import FrictionCalibration, InertiaCalibration
+from calib.vehicle import STANDARD_GRAVITY, VehicleDataSheet
+from logtools.glossary import WHEEL_SPEED_SIGNALS
+
+REQUIRED_SIGNALS = (
+    "engine_speed",
+    "engine_torque",
+    "turbine_speed",
+    "gear",
+    "longitudinal_acceleration",
+)
+"""Signals eq. 1-5 and the Table 1 gate cannot do without (a speed is needed as well: vehicle_speed
+or the wheel speeds)."""
+
+
+def converter_speed_ratio(turbine_speed: np.ndarray, engine_speed: np.ndarray) -> np.ndarray:
+    """SR = omega_turbine / omega_engine [1] (Table 1's "rotational gain"); NaN where the engine is stopped.
+
+    Args:
+        turbine_speed: omega_turbine [rad/s]. engine_speed: omega_E [rad/s].
+    """
+    turbine = np.asarray(turbine_speed, dtype=float)
+    engine = np.asarray(engine_speed, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(engine > 1.0, turbine / engine, np.nan)
+
+
+def wheel_traction_force(
+    engine_torque: np.ndarray,
+    torque_ratio: np.ndarray,
+    overall_ratio: np.ndarray,
+    tire_effective_radius_m: float,
+) -> np.ndarray:
+    """Traction force before the rotating parts are accelerated, eq. 1-4 with inertia lumped out [N].
+
+    ``T_Ein R_TC i_TM i_FD / r_eff``.  The inertia terms of eq. 1, 2 and 4 (``J_E dw_E/dt``,
+    ``J_TM dw_TM/dt``, ``J_w a_x / r_eff^2``) are taken out separately as the calibrated equivalent
+    mass of eq. 7 times the wheel acceleration (``rotating_inertia_force``).
+
+    Args:
+        engine_torque: T_Ein [N*m]. torque_ratio: R_TC [1]. overall_ratio: i_TM i_FD [1].
+        tire_effective_radius_m: r_eff [m].
+    """
+    return np.asarray(engine_torque, dtype=float) * torque_ratio * overall_ratio / tire_effective_radius_m
+
+
+def rotating_inertia_force(equivalent_mass_kg: np.ndarray, wheel_acceleration: np.ndarray) -> np.ndarray:
+    """Force spent accelerating the powertrain's rotating parts, ``m_eq a_x`` (eq. 7 as a mass) [N].
+
+    Args:
+        equivalent_mass_kg: J_eq / r_eff^2 of the engaged gear [kg]. wheel_acceleration: a_x [m/s^2].
+    """
+    return np.asarray(equivalent_mass_kg, dtype=float) * wheel_acceleration
+
+
+def grade_from_accelerations(accelerometer: np.ndarray, wheel_acceleration: np.ndarray) -> np.ndarray:
+    """Road grade angle from the two accelerations, ``sin(theta) = (a_meas - a_x) / g`` [rad].
+
+    Args:
+        accelerometer: accelerometer reading a_x + g sin(theta) [m/s^2].
+        wheel_acceleration: wheel-speed derivative a_x [m/s^2].
+    """
+    ratio = (np.asarray(accelerometer, dtype=float) - wheel_acceleration) / STANDARD_GRAVITY
+    return np.arcsin(np.clip(ratio, -1.0, 1.0))
+
+
+def lowpass(values: np.ndarray, sample_rate_hz: float, cutoff_hz: float) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low-pass (offline replay); NaN runs are bridged linearly first.
+
+    The same filter is applied to both sides of eq. 5, which keeps ``y = m x`` exact for a constant m.
+    """
+    data = np.asarray(values, dtype=float)
+    if cutoff_hz <= 0 or data.size < 16:
+        return data.copy()
+    finite = np.isfinite(data)
+    if not finite.any():
+        return data.copy()
+    index = np.arange(data.size)
+    filled = np.interp(index, index[finite], data[finite])
+    sos = sps.butter(2, cutoff_hz, btype="low", fs=sample_rate_hz, output="sos")
+    out = sps.sosfiltfilt(sos, filled)
+    out[~finite] = np.nan
+    return out
+
+
+def derivative(values: np.ndarray, time_s: np.ndarray) -> np.ndarray:
+    """Time derivative by central differences [unit/s]."""
+    data = np.asarray(values, dtype=float)
+    if data.size < 2:
+        return np.zeros_like(data)
+    return np.gradient(data, np.asarray(time_s, dtype=float))
+
+
+def shift_signal(values: np.ndarray, sample_rate_hz: float, lag_s: float) -> np.ndarray:
+    """Undo a delay: ``out(t) = values(t + lag_s)`` [same unit], linear between samples, NaN past the end.
+
+    A signal that arrives ``lag_s`` late (positive lag) is moved earlier by it.
+    """
+    data = np.asarray(values, dtype=float)
+    if lag_s == 0 or data.size == 0:
+        return data.copy()
+    position = np.arange(data.size) + lag_s * sample_rate_hz
+    out = np.interp(position, np.arange(data.size), data, left=np.nan, right=np.nan)
+    return out
+
+
+def vehicle_speed_signal(df: pd.DataFrame) -> np.ndarray:
+    """Speed over ground [m/s]: mean of the wheel speeds where present, else ``vehicle_speed``."""
+    wheels = [name for name in WHEEL_SPEED_SIGNALS if name in df.columns]
+    if wheels:
+        speed = df[wheels].to_numpy(dtype=float).mean(axis=1)
+        if "vehicle_speed" in df.columns:
+            fallback = df["vehicle_speed"].to_numpy(dtype=float)
+            speed = np.where(np.isfinite(speed), speed, fallback)
+        return speed
+    if "vehicle_speed" in df.columns:
+        return df["vehicle_speed"].to_numpy(dtype=float)
+    from logtools.errors import MissingSignalError
+
+    raise MissingSignalError(
+        f"no speed signal: need 'vehicle_speed' or one of {', '.join(WHEEL_SPEED_SIGNALS)}; "
+        f"log has {', '.join(map(str, df.columns))}"
+    )
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """How the eq. 5 regression is built from the signals.
+
+    Attributes:
+        filter_cutoff_hz: low-pass cutoff applied to both sides of eq. 5 and to the wheel speed
+            before differentiation [Hz]; 0 disables.
+        torque_lag_s: delay of the engine-torque signal behind the accelerations [s], undone by
+            moving the torque earlier.
+        torque_gain: factor applied to the engine torque (1 = as logged) [1]; the sensitivity
+            analysis varies it.
+        headwind_mps: assumed wind against the car [m/s]: aero force ``C (v + v_wind)^2``.
+    """
+
+    filter_cutoff_hz: float = 2.0
+    torque_lag_s: float = 0.0
+    torque_gain: float = 1.0
+    headwind_mps: float = 0.0
+
+
+def build_regression(
+    df: pd.DataFrame,
+    sheet: VehicleDataSheet,
+    friction: FrictionCalibration,
+    inertia: InertiaCalibration,
+    options: ModelOptions = ModelOptions(),
+) -> pd.DataFrame:
+    """Per-sample terms of eq. 5 in the form ``force_N = m * regressor_mps2``.
+
+    Args:
+        df: canonical signals on a uniform time index [s] (glossary units).
+        sheet: the data sheet (ratios, r_eff, R_TC curve). friction: eq. 6 calibration.
+        inertia: eq. 7 calibration. options: filtering, torque lag, gain, wind.
+
+    Returns:
+        DataFrame on ``df``'s index with columns ``speed_mps``, ``gear``, ``speed_ratio``,
+        ``wheel_acceleration_mps2`` (a_x), ``accelerometer_mps2`` (a_x + g sin theta),
+        ``traction_force_N`` (T R_TC i_TM i_FD / r_eff), ``inertia_force_N`` (m_eq a_x),
+        ``friction_force_N``, ``aero_force_N``, ``rolling_per_kg_mps2`` ((A + B v)/m_ref),
+        ``force_N`` (y of eq. 5: F_w - C v^2 - F_fric), ``regressor_mps2`` (accelerometer + rolling/kg),
+        ``wheel_regressor_mps2`` (a_x + rolling/kg: grade left out, for estimators that estimate it).
+        Rows where a term is undefined (gear without calibration, engine stopped) hold NaN.
+    """
+    time_s = df.index.to_numpy(dtype=float)
+    if time_s.size > 1:
+        sample_rate_hz = 1.0 / float(np.median(np.diff(time_s)))
+    else:
+        sample_rate_hz = 100.0
+    cutoff = options.filter_cutoff_hz
+
+    speed = vehicle_speed_signal(df)
+    gear = np.nan_to_num(df["gear"].to_numpy(dtype=float), nan=0.0).round().astype(int)
+    engine_speed = df["engine_speed"].to_numpy(dtype=float)
+    turbine_speed = df["turbine_speed"].to_numpy(dtype=float)
+    torque = df["engine_torque"].to_numpy(dtype=float) * options.torque_gain
+    torque = shift_signal(torque, sample_rate_hz, options.torque_lag_s)
+    speed_ratio = converter_speed_ratio(turbine_speed, engine_speed)
+    lockup = df["lockup_engaged"].to_numpy(dtype=float) > 0.5 if "lockup_engaged" in df else np.zeros(len(df), bool)
+    torque_ratio = np.where(lockup, 1.0, sheet.torque_ratio(np.nan_to_num(speed_ratio, nan=0.0)))
+    torque_ratio = np.where(np.isfinite(speed_ratio) | lockup, torque_ratio, np.nan)
+
+    n_gears = len(sheet.gear_ratios)
+    overall = np.full(len(df), np.nan)
+    equivalent_mass = np.full(len(df), np.nan)
+    friction_force = np.full(len(df), np.nan)
+    calibrated_friction = {entry.gear for entry in friction.gears}
+    calibrated_inertia = {entry.gear for entry in inertia.gears}
+    for g in np.unique(gear):
+        if not 1 <= g <= n_gears or g not in calibrated_friction or g not in calibrated_inertia:
+            continue
+        rows = gear == g
+        overall[rows] = sheet.overall_ratio(int(g))
+        equivalent_mass[rows] = inertia.equivalent_mass(int(g))
+        friction_force[rows] = friction.friction_force(int(g), speed[rows])
+
+    speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
+    wheel_acceleration = derivative(speed_filtered, time_s)
+    accelerometer = lowpass(df["longitudinal_acceleration"].to_numpy(dtype=float), sample_rate_hz, cutoff)
+
+    traction = lowpass(
+        wheel_traction_force(torque, torque_ratio, overall, sheet.tire_effective_radius_m), sample_rate_hz, cutoff
+    )
+    inertia_force = rotating_inertia_force(equivalent_mass, wheel_acceleration)
+    road = friction.road_load
+    air_speed = speed_filtered + options.headwind_mps
+    aero = road.c_N_per_mps2 * air_speed * np.abs(air_speed)
+    rolling_per_kg = (road.a_N + road.b_N_per_mps * speed_filtered) / road.reference_mass_kg
+    friction_filtered = lowpass(friction_force, sample_rate_hz, cutoff)
+    force = traction - inertia_force - aero - friction_filtered
+    return pd.DataFrame(
+        {
+            "speed_mps": speed_filtered,
+            "gear": gear,
+            "speed_ratio": speed_ratio,
+            "wheel_acceleration_mps2": wheel_acceleration,
+            "accelerometer_mps2": accelerometer,
+            "traction_force_N": traction,
+            "inertia_force_N": inertia_force,
+            "friction_force_N": friction_filtered,
+            "aero_force_N": aero,
+            "rolling_per_kg_mps2": rolling_per_kg,
+            "force_N": force,
+            "regressor_mps2": accelerometer + rolling_per_kg,
+            "wheel_regressor_mps2": wheel_acceleration + rolling_per_kg,
+        },
+        index=df.index,
+    )

@@ -1,0 +1,146 @@
+"""The ESP controller: PID on the yaw-rate error -> corrective yaw moment -> single-wheel braking.
+
+It sees only what a production ESP sees: the data sheet (wheelbase, tracks, steering ratio, tire
+radius), its own settings, the table entry for the mass it assumes, and sensor signals (speed,
+yaw rate, steering-wheel angle, wheel speeds).  Never the plant's hidden parameters.
+
+Allocation (van Zanten, "Bosch ESP systems: 5 years of experience", SAE 2000-01-1633): a moment
+that opposes the turn (oversteer) brakes the outer front wheel, one that adds to it (understeer)
+brakes the inner rear wheel; brake torque ``T = |M_z| r_w / (t / 2)``, reduced when the wheel's
+slip exceeds the slip limit (the ESP keeps the wheel in its stable slip range).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from calib.vehicle import VehicleDataSheet
+from pipelines.esp.reference import reference_yaw_rate_scalar
+
+(C_ENABLED, C_KP, C_KI, C_KD, C_VCH, C_L, C_STEER, C_MU, C_BOUND, C_DEADBAND, C_TF, C_TR, C_RW,
+ C_BRAKE_MAX_F, C_BRAKE_MAX_R, C_SLIP_LIMIT, C_TAU_D, C_MIN_SPEED, C_LEAK) = range(19)
+N_CONTROLLER = 19
+# controller memory
+K_INTEGRAL, K_ERROR_PREV, K_DERIVATIVE = 0, 1, 2
+N_CONTROLLER_STATE = 3
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """PID gains on the yaw-rate error e = r_ref - r, output a yaw moment.
+
+    Attributes:
+        kp: [N*m / (rad/s)]. ki: [N*m / rad]. kd: [N*m / (rad/s^2)].
+    """
+
+    kp: float
+    ki: float
+    kd: float
+
+
+@dataclass(frozen=True)
+class EspSettings:
+    """Fixed ESP settings (not scheduled with mass).
+
+    Attributes:
+        road_friction: assumed friction coefficient for the reference bound [1].
+        bound_factor: fraction of mu g / v the reference may reach [1].
+        deadband_rad_s: yaw-rate error below which the ESP stays passive [rad/s].
+        slip_limit: longitudinal slip above which brake torque is reduced [1].
+        derivative_time_constant_s: first-order filter on the derivative [s].
+        brake_max_torque_front_N_m, brake_max_torque_rear_N_m: hydraulic unit limits per wheel [N*m].
+        min_speed_mps: below it the ESP is off [m/s].
+        integral_leak_s: integral decay time while inside the deadband [s].
+    """
+
+    road_friction: float = 0.9
+    bound_factor: float = 0.85
+    deadband_rad_s: float = 0.03
+    slip_limit: float = 0.15
+    derivative_time_constant_s: float = 0.02
+    brake_max_torque_front_N_m: float = 3000.0
+    brake_max_torque_rear_N_m: float = 1500.0
+    min_speed_mps: float = 5.0
+    integral_leak_s: float = 0.3
+
+
+def controller_array(sheet: VehicleDataSheet, gains: PidGains | None, characteristic_speed_mps: float,
+                     settings: EspSettings = EspSettings()) -> np.ndarray:
+    """Pack the controller for the numba loop; ``gains=None`` is a vehicle without ESP."""
+    c = np.zeros(N_CONTROLLER)
+    c[C_ENABLED] = 0.0 if gains is None else 1.0
+    if gains is not None:
+        c[C_KP], c[C_KI], c[C_KD] = gains.kp, gains.ki, gains.kd
+    c[C_VCH] = characteristic_speed_mps if math.isfinite(characteristic_speed_mps) else 1e6
+    c[C_L] = sheet.wheelbase_m
+    c[C_STEER] = sheet.steering_ratio
+    c[C_MU] = settings.road_friction
+    c[C_BOUND] = settings.bound_factor
+    c[C_DEADBAND] = settings.deadband_rad_s
+    c[C_TF] = sheet.track_width_front_m
+    c[C_TR] = sheet.track_width_rear_m
+    c[C_RW] = sheet.tire_effective_radius_m
+    c[C_BRAKE_MAX_F] = settings.brake_max_torque_front_N_m
+    c[C_BRAKE_MAX_R] = settings.brake_max_torque_rear_N_m
+    c[C_SLIP_LIMIT] = settings.slip_limit
+    c[C_TAU_D] = settings.derivative_time_constant_s
+    c[C_MIN_SPEED] = settings.min_speed_mps
+    c[C_LEAK] = settings.integral_leak_s
+    return c
+
+
+@njit(cache=True)
+def esp_step(memory: np.ndarray, c: np.ndarray, speed: float, yaw_rate: float, steering_wheel_angle: float,
+             wheel_speeds: np.ndarray, dt: float, brake_command: np.ndarray) -> float:
+    """One controller cycle: returns r_ref [rad/s] and writes the four brake torques [N*m].
+
+    speed: vehicle speed [m/s]; yaw_rate [rad/s]; steering_wheel_angle [rad]; wheel_speeds:
+    circumferential speeds omega r_w of FL, FR, RL, RR [m/s].
+    """
+    for i in range(4):
+        brake_command[i] = 0.0
+    delta = steering_wheel_angle / c[C_STEER]
+    r_ref = reference_yaw_rate_scalar(speed, delta, c[C_L], c[C_VCH], c[C_MU], c[C_BOUND])
+    if c[C_ENABLED] < 0.5 or speed < c[C_MIN_SPEED]:
+        memory[K_INTEGRAL] = 0.0
+        memory[K_ERROR_PREV] = r_ref - yaw_rate
+        memory[K_DERIVATIVE] = 0.0
+        return r_ref
+    error = r_ref - yaw_rate
+    deadband = c[C_DEADBAND]
+    active_error = error - min(max(error, -deadband), deadband)
+    # filtered derivative of the raw error (so it does not jump at the deadband edge)
+    raw_derivative = (error - memory[K_ERROR_PREV]) / dt
+    memory[K_ERROR_PREV] = error
+    memory[K_DERIVATIVE] += dt / (c[C_TAU_D] + dt) * (raw_derivative - memory[K_DERIVATIVE])
+    if active_error != 0.0:
+        memory[K_INTEGRAL] += dt * active_error
+    else:
+        memory[K_INTEGRAL] -= dt / c[C_LEAK] * memory[K_INTEGRAL]
+    moment = c[C_KP] * active_error + c[C_KI] * memory[K_INTEGRAL]
+    if active_error != 0.0:
+        moment += c[C_KD] * memory[K_DERIVATIVE]
+    # anti-windup: the largest moment one front wheel can give
+    moment_max = c[C_BRAKE_MAX_F] * 0.5 * c[C_TF] / c[C_RW]
+    if c[C_KI] > 0.0 and abs(moment) > moment_max:
+        memory[K_INTEGRAL] -= dt * active_error
+    if moment == 0.0:
+        return r_ref
+    # a moment against the intended turn is oversteer: outer front; with it, understeer: inner rear
+    turn = r_ref if abs(r_ref) > 1e-3 else yaw_rate
+    front = moment * turn < 0.0
+    left = moment > 0.0  # braking a left wheel yaws the car to the left (positive)
+    wheel = (0 if left else 1) + (0 if front else 2)
+    half_track = 0.5 * (c[C_TF] if front else c[C_TR])
+    torque = abs(moment) * c[C_RW] / half_track
+    torque = min(torque, c[C_BRAKE_MAX_F] if front else c[C_BRAKE_MAX_R])
+    slip = (speed - wheel_speeds[wheel]) / max(speed, 1.0)
+    limit = c[C_SLIP_LIMIT]
+    if slip > limit:
+        torque *= max(0.0, 1.0 - (slip - limit) / limit)
+    brake_command[wheel] = torque
+    return r_ref

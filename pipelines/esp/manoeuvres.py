@@ -1,0 +1,245 @@
+"""The manoeuvres: the paper's open-loop double lane change, the ISO 3888-2 course with a driver,
+and the FMVSS 126 / UN R140 sine with dwell (with the slowly increasing steer test that scales it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipelines.esp.plant import PlantParameters
+from pipelines.esp.simulation import SimulationResult, simulate
+
+KPH = 1.0 / 3.6  # [m/s per km/h]
+GRAVITY = 9.80665  # [m/s^2]
+
+
+# ---------------------------------------------------------------- ISO 3888-2 course
+@dataclass(frozen=True)
+class LaneChangeCourse:
+    """ISO 3888-2:2011 obstacle-avoidance course, built from the vehicle width.
+
+    Section lengths 12 / 13.5 / 11 / 12.5 / 12 m; lane widths 1.1 W + 0.25, W + 1 and
+    1.3 W + 0.25 (at least 3 m); the side lane is offset 1 m to the left of lane 1's left edge,
+    the exit lane is aligned with lane 1's right edge.  x = 0 at the entry gate [m].
+
+    Attributes:
+        vehicle_width_m: W [m]. entry_width_m, side_width_m, exit_width_m: lane widths [m].
+        side_lane_centre_m, exit_lane_centre_m: lateral positions of the lane centres [m].
+    """
+
+    vehicle_width_m: float
+
+    @property
+    def entry_width_m(self) -> float:
+        return 1.1 * self.vehicle_width_m + 0.25
+
+    @property
+    def side_width_m(self) -> float:
+        return self.vehicle_width_m + 1.0
+
+    @property
+    def exit_width_m(self) -> float:
+        return max(1.3 * self.vehicle_width_m + 0.25, 3.0)
+
+    @property
+    def side_lane_centre_m(self) -> float:
+        return 0.5 * self.entry_width_m + 1.0 + 0.5 * self.side_width_m
+
+    @property
+    def exit_lane_centre_m(self) -> float:
+        return -0.5 * self.entry_width_m + 0.5 * self.exit_width_m
+
+    # sections: (x_start, x_end, centre, width)
+    def lanes(self) -> tuple[tuple[float, float, float, float], ...]:
+        return ((0.0, 12.0, 0.0, self.entry_width_m),
+                (25.5, 36.5, self.side_lane_centre_m, self.side_width_m),
+                (49.0, 61.0, self.exit_lane_centre_m, self.exit_width_m))
+
+    def cones(self, spacing_m: float = 2.0) -> np.ndarray:
+        """Cone positions (x, y) [m] along both edges of each lane section, about ``spacing_m`` apart."""
+        points = []
+        for x0, x1, centre, width in self.lanes():
+            n = max(round((x1 - x0) / spacing_m), 1)
+            for x in np.linspace(x0, x1, n + 1):
+                points.append((x, centre - 0.5 * width))
+                points.append((x, centre + 0.5 * width))
+        return np.array(points)
+
+    def centreline(self, x_m: np.ndarray) -> np.ndarray:
+        """Lateral position of the course's centre line [m]: lane centres joined by cosine ramps over the gaps."""
+        lanes = self.lanes()
+        return _ramped_path(np.asarray(x_m, dtype=float),
+                            ((12.0, 25.5, lanes[0][2], lanes[1][2]), (36.5, 49.0, lanes[1][2], lanes[2][2])))
+
+    def driver_path(self, x_m: np.ndarray, front_length_m: float, rear_length_m: float,
+                    margin_m: float = 0.15) -> np.ndarray:
+        """The line a driver aims the CG at [m]: it moves over only once the rear of the body has
+        left a lane and is across before the front enters the next, and keeps to the side of each
+        lane that shortens the next move (``margin_m`` from the cones).  front/rear_length_m:
+        body extent ahead of / behind the CG [m]."""
+        lanes = self.lanes()
+        half = 0.5 * self.vehicle_width_m + margin_m
+        entry_y = lanes[0][2] + max(0.5 * lanes[0][3] - half, 0.0)
+        side_y = lanes[1][2] - max(0.5 * lanes[1][3] - half, 0.0)
+        exit_y = lanes[2][2] + max(0.5 * lanes[2][3] - half, 0.0)
+        first = (12.0 + rear_length_m, max(25.5 - front_length_m, 12.0 + rear_length_m + 1.0), entry_y, side_y)
+        second = (36.5 + rear_length_m, max(49.0 - front_length_m, 36.5 + rear_length_m + 1.0), side_y, exit_y)
+        return _ramped_path(np.asarray(x_m, dtype=float), (first, second))
+
+
+def _ramped_path(x: np.ndarray, ramps: tuple[tuple[float, float, float, float], ...]) -> np.ndarray:
+    """y(x) holding each level and moving between them by a cosine ramp (x_start, x_end, y_from, y_to)."""
+    y = np.full_like(x, ramps[0][2])
+    for x0, x1, y0, y1 in ramps:
+        ramp = np.clip((x - x0) / (x1 - x0), 0.0, 1.0)
+        y = np.where(x >= x0, y0 + (y1 - y0) * 0.5 * (1.0 - np.cos(np.pi * ramp)), y)
+    return y
+
+
+# ---------------------------------------------------------------- manoeuvre specifications
+@dataclass(frozen=True)
+class Manoeuvre:
+    """A manoeuvre ready to simulate.
+
+    Attributes:
+        name: ``dlc``, ``iso3888-2``, ``sine-dwell``, ``sis``.
+        speed_mps: entry speed [m/s]. duration_s: [s]. road_friction: mu [1].
+        steer_profile: steering-wheel angle per 1 ms step [rad] (open loop) or None (driver).
+        start_x_m: initial x of the vehicle relative to the course entry [m].
+        amplitude_rad: sine-with-dwell amplitude [rad]; begin_steer_s: its start [s].
+    """
+
+    name: str
+    speed_mps: float
+    duration_s: float
+    road_friction: float = 0.9
+    steer_profile: np.ndarray | None = None
+    start_x_m: float = 0.0
+    amplitude_rad: float = 0.0
+    begin_steer_s: float = 0.0
+
+
+def double_lane_change_profile(amplitude_rad: float = math.radians(120.0), period_s: float = 2.0,
+                               hold_s: float = 1.0, start_s: float = 1.0, duration_s: float = 10.0,
+                               dt: float = 1e-3) -> np.ndarray:
+    """Open-loop double lane change: one full sine period of ``amplitude_rad`` to the left, a
+    straight hold, one full sine period back (the paper's +/-120 deg steering-wheel input, sec. 5).
+
+    The paper gives amplitude, speed and friction, not timing: a 2 s period moves a car by
+    about the ISO 3888-2 side-lane offset at 80 km/h in the linear range.  Returns rad per step.
+    """
+    t = np.arange(round(duration_s / dt) + 1) * dt
+    steer = np.zeros_like(t)
+    first = (t >= start_s) & (t < start_s + period_s)
+    steer[first] = amplitude_rad * np.sin(2 * np.pi * (t[first] - start_s) / period_s)
+    second_start = start_s + period_s + hold_s
+    second = (t >= second_start) & (t < second_start + period_s)
+    steer[second] = -amplitude_rad * np.sin(2 * np.pi * (t[second] - second_start) / period_s)
+    return steer
+
+
+def paper_double_lane_change(speed_mps: float = 80 * KPH, road_friction: float = 0.9) -> Manoeuvre:
+    """The paper's test: mu 0.9, 80 km/h, +/-120 deg steering wheel, open loop (sec. 5)."""
+    lead_m = speed_mps * 1.0 - 12.0  # the first steer (t = 1 s) starts at the entry lane's end
+    return Manoeuvre(name="dlc", speed_mps=speed_mps, duration_s=10.0, road_friction=road_friction,
+                     steer_profile=double_lane_change_profile(), start_x_m=-lead_m)
+
+
+def iso3888_2(speed_mps: float = 80 * KPH, road_friction: float = 0.9) -> Manoeuvre:
+    """ISO 3888-2 with the path-following driver, 30 m run-up, coasting from the entry speed."""
+    return Manoeuvre(name="iso3888-2", speed_mps=speed_mps, duration_s=(30.0 + 100.0) / speed_mps,
+                     road_friction=road_friction, start_x_m=-30.0)
+
+
+def sine_with_dwell_profile(amplitude_rad: float, begin_steer_s: float = 0.5, duration_s: float = 5.0,
+                            frequency_hz: float = 0.7, dwell_s: float = 0.5, dt: float = 1e-3) -> np.ndarray:
+    """FMVSS 126 S7.9 / UN R140 Annex 3 sine with dwell: 0.7 Hz sine, 500 ms dwell at the second peak.
+
+    Left first (positive); the steer completes at begin + 1/f + dwell [s].  Returns rad per step.
+    """
+    t = np.arange(round(duration_s / dt) + 1) * dt - begin_steer_s
+    period = 1.0 / frequency_hz
+    steer = np.zeros_like(t)
+    first = (t >= 0) & (t < 0.75 * period)
+    steer[first] = amplitude_rad * np.sin(2 * np.pi * frequency_hz * t[first])
+    dwell = (t >= 0.75 * period) & (t < 0.75 * period + dwell_s)
+    steer[dwell] = -amplitude_rad
+    last = (t >= 0.75 * period + dwell_s) & (t < period + dwell_s)
+    steer[last] = amplitude_rad * np.sin(2 * np.pi * frequency_hz * (t[last] - dwell_s))
+    return steer
+
+
+def completion_of_steer_s(begin_steer_s: float = 0.5, frequency_hz: float = 0.7, dwell_s: float = 0.5) -> float:
+    return begin_steer_s + 1.0 / frequency_hz + dwell_s
+
+
+def sine_with_dwell(amplitude_rad: float, speed_mps: float = 80 * KPH, road_friction: float = 0.9) -> Manoeuvre:
+    return Manoeuvre(name="sine-dwell", speed_mps=speed_mps, duration_s=completion_of_steer_s() + 2.0,
+                     road_friction=road_friction, steer_profile=sine_with_dwell_profile(amplitude_rad, duration_s=
+                                                                                        completion_of_steer_s() + 2.0),
+                     amplitude_rad=amplitude_rad, begin_steer_s=0.5)
+
+
+def slowly_increasing_steer_amplitude(plant: PlantParameters, controller: np.ndarray, speed_mps: float = 80 * KPH,
+                                      road_friction: float = 0.9, rate_rad_s: float = math.radians(13.5)) -> float:
+    """A of FMVSS 126 S7.6: steering-wheel angle giving 0.3 g in a 13.5 deg/s ramp at 80 km/h [rad].
+
+    The standard fits SWA on a_y by linear regression over 0.1-0.375 g; speed is held here (the
+    standard keeps 80 +/- 2 km/h).
+    """
+    duration = 8.0
+    t = np.arange(round(duration / 1e-3) + 1) * 1e-3
+    profile = np.clip(t - 0.5, 0.0, None) * rate_rad_s
+    result = simulate(plant, controller, speed_mps, duration, road_friction=road_friction, steer_profile=profile,
+                      speed_target_mps=speed_mps)
+    ay = result.column("lateral_acceleration")
+    swa = result.column("steering_wheel_angle")
+    window = (ay > 0.1 * GRAVITY) & (ay < 0.375 * GRAVITY)
+    if window.sum() < 10:
+        raise ValueError("slowly increasing steer did not reach 0.1-0.375 g")
+    slope, intercept = np.polyfit(ay[window], swa[window], 1)
+    return float(slope * 0.3 * GRAVITY + intercept)
+
+
+def sine_with_dwell_amplitudes(a_rad: float) -> list[float]:
+    """1.5A, 2A, ... 6.5A, capped at 270 deg if 6.5A exceeds it (FMVSS 126 S7.9.3) [rad]."""
+    factors = np.arange(1.5, 6.5 + 1e-9, 0.5)
+    amplitudes = [f * a_rad for f in factors]
+    cap = math.radians(270.0)
+    if amplitudes[-1] > cap:
+        amplitudes = [a for a in amplitudes if a < cap] + [cap]
+    return amplitudes
+
+
+def run(plant: PlantParameters, controller: np.ndarray, manoeuvre: Manoeuvre,
+        driver: np.ndarray | None = None) -> SimulationResult:
+    """Simulate a manoeuvre on ``plant`` with ``controller``; x is shifted to the course frame."""
+    if manoeuvre.steer_profile is None:
+        course = LaneChangeCourse(plant.vehicle_width_m)
+        path_x = np.arange(-200.0, 400.0, 0.5)
+        overhang = 0.5 * (plant.vehicle_length_m - plant.wheelbase_m)
+        path = (path_x - manoeuvre.start_x_m,
+                course.driver_path(path_x, plant.front_axle_to_cg_m + overhang, plant.rear_axle_to_cg_m + overhang))
+        result = simulate(plant, controller, manoeuvre.speed_mps, manoeuvre.duration_s,
+                          road_friction=manoeuvre.road_friction, path=path,
+                          driver=driver if driver is not None else DEFAULT_DRIVER)
+    else:
+        result = simulate(plant, controller, manoeuvre.speed_mps, manoeuvre.duration_s,
+                          road_friction=manoeuvre.road_friction, steer_profile=manoeuvre.steer_profile)
+    records = result.records.copy()
+    records[:, 1] += manoeuvre.start_x_m
+    return SimulationResult(records=records, brake_energy_J=result.brake_energy_J,
+                            yaw_rate_squared_error_integral=result.yaw_rate_squared_error_integral,
+                            duration_s=result.duration_s, peak_sideslip_rad=result.peak_sideslip_rad,
+                            peak_lateral_acceleration_mps2=result.peak_lateral_acceleration_mps2)
+
+
+# driver: preview time [s], steering lag [s], max steering-wheel rate [rad/s], min preview [m],
+# understeer compensation [rad/(m/s^2)] (a driver who knows the car: about its nominal gradient).
+# Preview 0.5 s, lag 0.05 s, 1000 deg/s: an alert test driver (MacAdam 1981, "Application of an
+# optimal preview control for simulation of closed-loop automobile driving", preview 0.5-1 s);
+# chosen so that the unloaded car without ESP passes the course at 50 km/h, not tuned to ESP results.
+DEFAULT_DRIVER = np.array([0.5, 0.05, math.radians(1000.0), 5.0, 0.004])

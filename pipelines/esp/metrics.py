@@ -1,0 +1,143 @@
+"""Judging a manoeuvre: pass/fail and why, and the per-case figures of merit."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from pipelines.esp.manoeuvres import LaneChangeCourse, Manoeuvre, completion_of_steer_s
+from pipelines.esp.plant import PlantParameters
+from pipelines.esp.simulation import SimulationResult
+
+SPIN_SIDESLIP_RAD = math.radians(10.0)  # beyond ~10 deg of body sideslip a driver cannot recover (van Zanten 2000)
+EXIT_HEADING_RAD = math.radians(15.0)  # heading at the end of the open-loop DLC: still going straight on
+
+
+@dataclass(frozen=True)
+class CaseMetrics:
+    """Figures of merit of one manoeuvre.
+
+    Attributes:
+        maneuver: manoeuvre name. passed: verdict. reason: why (the first failed criterion, or what passed).
+        yaw_rate_rms_error_rad_s: RMS of r - r_ref [rad/s]. peak_sideslip_rad: max |beta| [rad].
+        peak_lateral_deviation_m: max |y - course centre line| inside the course (DLC, ISO 3888-2),
+            or the lateral displacement 1.07 s after the start of steer (sine with dwell) [m].
+        brake_energy_J: energy dissipated by the brakes [J]. cones_hit: ISO 3888-2 cones touched.
+        entry_speed_mps: [m/s]. exit_speed_mps: at the end of the record [m/s].
+        yaw_rate_ratio_1s, yaw_rate_ratio_175s: sine with dwell, yaw rate 1.0 / 1.75 s after the
+            completion of steer over the first peak [1].
+    """
+
+    maneuver: str
+    passed: bool
+    reason: str
+    yaw_rate_rms_error_rad_s: float
+    peak_sideslip_rad: float
+    peak_lateral_deviation_m: float
+    brake_energy_J: float
+    cones_hit: int = 0
+    entry_speed_mps: float = float("nan")
+    exit_speed_mps: float = float("nan")
+    yaw_rate_ratio_1s: float = float("nan")
+    yaw_rate_ratio_175s: float = float("nan")
+    amplitude_rad: float = float("nan")
+
+    def to_dict(self) -> dict[str, object]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+def cones_hit(result: SimulationResult, plant: PlantParameters, cones: np.ndarray) -> int:
+    """Cones inside the body rectangle at any recorded instant (body centre at mid-wheelbase)."""
+    x = result.column("x")
+    y = result.column("y")
+    psi = result.column("yaw_angle")
+    offset = 0.5 * plant.wheelbase_m - plant.front_axle_to_cg_m  # body centre ahead of the CG [m]
+    cx = x + offset * np.cos(psi)
+    cy = y + offset * np.sin(psi)
+    dx = cones[None, :, 0] - cx[:, None]
+    dy = cones[None, :, 1] - cy[:, None]
+    along = dx * np.cos(psi)[:, None] + dy * np.sin(psi)[:, None]
+    across = -dx * np.sin(psi)[:, None] + dy * np.cos(psi)[:, None]
+    inside = (np.abs(along) <= 0.5 * plant.vehicle_length_m) & (np.abs(across) <= 0.5 * plant.vehicle_width_m)
+    return int(inside.any(axis=0).sum())
+
+
+def _course_deviation(result: SimulationResult, course: LaneChangeCourse) -> float:
+    x = result.column("x")
+    inside = (x >= 0.0) & (x <= 61.0)
+    if not inside.any():
+        return float("nan")
+    return float(np.max(np.abs(result.column("y")[inside] - course.centreline(x[inside]))))
+
+
+def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeuvre) -> CaseMetrics:
+    """Pass/fail with the reason, and the metrics, of ``result`` for ``manoeuvre``."""
+    common = dict(maneuver=manoeuvre.name, yaw_rate_rms_error_rad_s=result.yaw_rate_rms_error_rad_s,
+                  peak_sideslip_rad=result.peak_sideslip_rad, brake_energy_J=result.brake_energy_J,
+                  entry_speed_mps=manoeuvre.speed_mps, exit_speed_mps=float(result.column("vx")[-1]))
+    course = LaneChangeCourse(plant.vehicle_width_m)
+    if manoeuvre.name == "sine-dwell":
+        return _evaluate_sine_with_dwell(result, manoeuvre, common)
+    deviation = _course_deviation(result, course)
+    x = result.column("x")
+    y = result.column("y")
+    psi = result.column("yaw_angle")
+    spun = result.peak_sideslip_rad > SPIN_SIDESLIP_RAD
+    if manoeuvre.name == "iso3888-2":
+        hit = cones_hit(result, plant, course.cones())
+        if spun:
+            verdict, reason = False, f"spun: sideslip {math.degrees(result.peak_sideslip_rad):.1f} deg > 10 deg"
+        elif x[-1] < 61.0:
+            verdict, reason = False, f"did not reach the exit gate (stopped at x = {x[-1]:.1f} m)"
+        elif hit:
+            verdict, reason = False, f"{hit} cone(s) hit"
+        else:
+            verdict, reason = True, "no cone hit, no spin"
+        return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=deviation, cones_hit=hit, **common)
+    # open-loop DLC: judged by whether the path reaches the side lane and comes back, without spinning
+    side_lane_entry = course.side_lane_centre_m - 0.5 * course.side_width_m + 0.5 * plant.vehicle_width_m
+    first_half = x <= 45.0
+    reached = float(np.max(y[first_half])) if first_half.any() else float(np.max(y))
+    exit_centre = course.exit_lane_centre_m
+    exit_tolerance = 0.5 * (course.exit_width_m - plant.vehicle_width_m) + 1.0
+    if spun:
+        verdict, reason = False, f"spun: sideslip {math.degrees(result.peak_sideslip_rad):.1f} deg > 10 deg"
+    elif reached < side_lane_entry:
+        verdict, reason = False, (f"no lane change: lateral offset {reached:.2f} m < {side_lane_entry:.2f} m "
+                                  f"(vehicle fully in the ISO 3888-2 side lane)")
+    elif abs(y[-1] - exit_centre) > exit_tolerance or abs(psi[-1]) > EXIT_HEADING_RAD:
+        verdict, reason = False, (f"did not return: final y {y[-1]:.2f} m, heading {math.degrees(psi[-1]):.1f} deg "
+                                  f"(allowed {exit_centre:.2f} +/- {exit_tolerance:.2f} m, 15 deg)")
+    else:
+        verdict, reason = True, f"reached {reached:.2f} m and returned (final y {y[-1]:.2f} m)"
+    return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=deviation, **common)
+
+
+def _evaluate_sine_with_dwell(result: SimulationResult, manoeuvre: Manoeuvre, common: dict) -> CaseMetrics:
+    """FMVSS 126 S5.2: yaw rate at COS + 1.0 s <= 35 % and at COS + 1.75 s <= 20 % of the first peak;
+    S5.3: lateral displacement >= 1.83 m at BOS + 1.07 s (judged for amplitudes >= 5A; reported always)."""
+    t = result.column("time")
+    r = result.column("yaw_rate")
+    y = result.column("y")
+    bos = manoeuvre.begin_steer_s
+    cos_time = completion_of_steer_s(bos)
+    first = (t >= bos) & (t <= bos + 0.75 / 0.7)
+    peak = float(np.max(np.abs(r[first]))) if first.any() else float("nan")
+    r1 = float(np.interp(cos_time + 1.0, t, r)) if t[-1] >= cos_time + 1.0 else float("nan")
+    r175 = float(np.interp(cos_time + 1.75, t, r)) if t[-1] >= cos_time + 1.75 else float("nan")
+    ratio1 = abs(r1) / peak if peak > 0 else float("nan")
+    ratio175 = abs(r175) / peak if peak > 0 else float("nan")
+    displacement = float(np.interp(bos + 1.07, t, y)) if t[-1] >= bos + 1.07 else float("nan")
+    if not math.isfinite(ratio1) or not math.isfinite(ratio175):
+        verdict, reason = False, "run ended before COS + 1.75 s (vehicle stopped)"
+    elif ratio1 > 0.35:
+        verdict, reason = False, f"yaw rate at COS+1.0 s is {100 * ratio1:.0f} % of the first peak (> 35 %)"
+    elif ratio175 > 0.20:
+        verdict, reason = False, f"yaw rate at COS+1.75 s is {100 * ratio175:.0f} % of the first peak (> 20 %)"
+    else:
+        verdict, reason = True, f"yaw-rate ratios {100 * ratio1:.0f} % / {100 * ratio175:.0f} %"
+    return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=displacement,
+                       yaw_rate_ratio_1s=ratio1, yaw_rate_ratio_175s=ratio175,
+                       amplitude_rad=manoeuvre.amplitude_rad, **common)

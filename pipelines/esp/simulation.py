@@ -1,0 +1,177 @@
+"""The closed loop at 1 kHz: plant + ESP + driver (open-loop steering profile or path follower).
+
+One numba kernel runs a whole manoeuvre; :func:`simulate` wraps it and returns a
+:class:`SimulationResult` (a frozen dataclass with ``to_pandas()``), never a bare tuple.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numba import njit
+
+from pipelines.esp.controller import N_CONTROLLER_STATE, esp_step
+from pipelines.esp.plant import (
+    P_RW,
+    P_STEER,
+    S_OMEGA,
+    S_PSI,
+    S_R,
+    S_VX,
+    S_VY,
+    S_X,
+    S_Y,
+    PlantParameters,
+    initial_state,
+    plant_step,
+)
+
+# recorded columns
+COLUMNS = ("time", "x", "y", "yaw_angle", "vx", "vy", "yaw_rate", "yaw_rate_reference", "lateral_acceleration",
+           "longitudinal_acceleration", "steering_wheel_angle", "road_wheel_angle", "sideslip",
+           "brake_fl", "brake_fr", "brake_rl", "brake_rr")
+(R_T, R_X, R_Y, R_PSI, R_VX, R_VY, R_R, R_RREF, R_AY, R_AX, R_SWA, R_DELTA, R_BETA,
+ R_BFL, R_BFR, R_BRL, R_BRR) = range(17)
+N_RECORD = 17
+
+
+@njit(cache=True)
+def _run(state: np.ndarray, p: np.ndarray, tires: np.ndarray, road_friction: float, dt: float, n_steps: int,
+         steer_mode: int, steer_profile: np.ndarray, path_x: np.ndarray, path_y: np.ndarray,
+         driver: np.ndarray, c: np.ndarray, speed_target: float, decimate: int, stop_speed: float
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate ``n_steps``; returns (records every ``decimate`` steps, totals).
+
+    steer_mode 0: steering-wheel angle from ``steer_profile`` [rad] per step; 1: path follower
+    (pure pursuit on ``path_x, path_y`` with driver = [preview time s, lag s, max rate rad/s,
+    min preview m, understeer compensation rad/(m/s^2)]).  speed_target > 0 holds the speed
+    with a PI drive torque (the ISO 4138 tests); 0 means coasting.  totals = [brake energy J,
+    integral of (r - r_ref)^2 dt, time simulated s, peak |beta| rad, peak |a_y| m/s^2].
+    """
+    n_rec = n_steps // decimate + 1
+    rec = np.full((n_rec, 17), np.nan)
+    totals = np.zeros(5)
+    memory = np.zeros(N_CONTROLLER_STATE)
+    brake_cmd = np.zeros(4)
+    wheel_speeds = np.zeros(4)
+    out = np.zeros(6)
+    steering = steer_profile[0] if steer_mode == 0 else 0.0
+    wheelbase = p[2] + p[3]
+    speed_integral = 0.0
+    k = 0
+    for step in range(n_steps + 1):
+        t = step * dt
+        vx = state[S_VX]
+        vy = state[S_VY]
+        if steer_mode == 0:
+            steering = steer_profile[min(step, steer_profile.shape[0] - 1)]
+        else:
+            preview = max(driver[0] * vx, driver[3])
+            x_target = state[S_X] + preview
+            y_target = np.interp(x_target, path_x, path_y)
+            eta = math.atan2(y_target - state[S_Y], preview) - state[S_PSI]
+            delta_pp = math.atan(2.0 * wheelbase * math.sin(eta) / preview)
+            ay_demand = 2.0 * vx * vx * math.sin(eta) / preview
+            wanted = (delta_pp + driver[4] * ay_demand) * p[P_STEER]
+            change = dt / driver[1] * (wanted - steering)
+            rate_limit = driver[2] * dt
+            steering += min(max(change, -rate_limit), rate_limit)
+        for i in range(4):
+            wheel_speeds[i] = state[S_OMEGA + i] * p[P_RW]
+        speed = math.sqrt(vx * vx + vy * vy)
+        r_ref = esp_step(memory, c, speed, state[S_R], steering, wheel_speeds, dt, brake_cmd)
+        drive = 0.0
+        if speed_target > 0.0:
+            speed_error = speed_target - vx
+            speed_integral += dt * speed_error
+            drive = (3000.0 * speed_error + 600.0 * speed_integral) * p[P_RW]
+        if step % decimate == 0 and k < n_rec:
+            rec[k, 0] = t
+            rec[k, 1] = state[S_X]
+            rec[k, 2] = state[S_Y]
+            rec[k, 3] = state[S_PSI]
+            rec[k, 4] = vx
+            rec[k, 5] = vy
+            rec[k, 6] = state[S_R]
+            rec[k, 7] = r_ref
+            rec[k, 8] = out[1]
+            rec[k, 9] = out[0]
+            rec[k, 10] = steering
+            rec[k, 11] = out[2]
+            rec[k, 12] = math.atan2(vy, max(vx, 0.1))
+            for i in range(4):
+                rec[k, 13 + i] = state[10 + i]
+            k += 1
+        if step == n_steps or vx < stop_speed:
+            break
+        plant_step(state, steering, brake_cmd, drive, road_friction, p, tires, dt, out)
+        totals[0] += dt * out[3]
+        err = state[S_R] - r_ref
+        totals[1] += dt * err * err
+        totals[2] = t + dt
+        totals[3] = max(totals[3], abs(out[5]))
+        totals[4] = max(totals[4], abs(out[1]))
+    return rec[:k], totals
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """A simulated manoeuvre: records at the decimated rate and run totals.
+
+    Attributes:
+        records: (n, 17) array in :data:`COLUMNS` order, SI (time s, positions m, angles rad,
+            speeds m/s, yaw rates rad/s, accelerations m/s^2, brake torques N*m).
+        brake_energy_J: energy dissipated by the brakes [J].
+        yaw_rate_squared_error_integral: integral of (r - r_ref)^2 dt [rad^2/s].
+        duration_s: simulated time [s]. peak_sideslip_rad: [rad]. peak_lateral_acceleration_mps2: [m/s^2].
+    """
+
+    records: np.ndarray
+    brake_energy_J: float
+    yaw_rate_squared_error_integral: float
+    duration_s: float
+    peak_sideslip_rad: float
+    peak_lateral_acceleration_mps2: float
+
+    def column(self, name: str) -> np.ndarray:
+        return self.records[:, COLUMNS.index(name)]
+
+    @property
+    def yaw_rate_rms_error_rad_s(self) -> float:
+        return math.sqrt(self.yaw_rate_squared_error_integral / max(self.duration_s, 1e-9))
+
+    def to_pandas(self) -> pd.DataFrame:
+        frame = pd.DataFrame(self.records[:, 1:], columns=list(COLUMNS[1:]), index=self.records[:, 0])
+        frame.index.name = "time"
+        return frame
+
+
+def simulate(plant: PlantParameters, controller: np.ndarray, speed_mps: float, duration_s: float, *,
+             road_friction: float = 0.9, steer_profile: np.ndarray | None = None,
+             path: tuple[np.ndarray, np.ndarray] | None = None, driver: np.ndarray | None = None,
+             speed_target_mps: float = 0.0, dt: float = 1e-3, decimate: int = 10,
+             stop_speed_mps: float = 3.0) -> SimulationResult:
+    """Run one manoeuvre from straight running at ``speed_mps`` [m/s] for ``duration_s`` [s].
+
+    Either ``steer_profile`` (steering-wheel angle per step of ``dt`` [rad]) or ``path`` (x, y of
+    the path to follow [m], increasing x) with ``driver`` settings (see ``_run``).
+    """
+    n_steps = round(duration_s / dt)
+    if steer_profile is None and path is None:
+        raise ValueError("simulate needs a steering profile or a path to follow")
+    mode = 0 if steer_profile is not None else 1
+    profile = np.asarray(steer_profile if steer_profile is not None else np.zeros(1), dtype=np.float64)
+    path_x, path_y = (np.asarray(path[0], float), np.asarray(path[1], float)) if path is not None else (
+        np.zeros(2), np.zeros(2))
+    driver_array = np.asarray(driver if driver is not None else np.array([1.0, 0.1, 10.0, 5.0, 0.0]),
+                              dtype=np.float64)
+    state = initial_state(plant, speed_mps)
+    records, totals = _run(state, plant.to_array(), plant.tire_arrays(), road_friction, dt, n_steps, mode,
+                           profile, path_x, path_y, driver_array, np.asarray(controller, dtype=np.float64),
+                           speed_target_mps, decimate, stop_speed_mps)
+    return SimulationResult(records=records, brake_energy_J=float(totals[0]),
+                            yaw_rate_squared_error_integral=float(totals[1]), duration_s=float(totals[2]),
+                            peak_sideslip_rad=float(totals[3]), peak_lateral_acceleration_mps2=float(totals[4]))

@@ -298,3 +298,31 @@ def decode_and_summarise(job: DecodeJob) -> dict[str, Any]:
     return {"duration_s": duration_s, "n_samples": len(signals),
             "rate_hz": (len(signals) - 1) / duration_s if duration_s > 0 else float("nan"),
             "n_gaps": len(signals.attrs.get("gaps", ()) or ()), "summary": signal_summary(signals)}
+
+
+@dataclass(frozen=True)
+class ReplayJob:
+    """One log to replay (``pipelines.replay.replay_log``) after decoding it through the cache.
+
+    Attributes:
+        log: the log's name in the manifest (its key). decode: where its signals come from.
+        sheet, friction, inertia: ``VehicleDataSheet``, ``FrictionCalibration``,
+            ``InertiaCalibration`` (small frozen dataclasses, shipped with each task).
+        config: ``pipelines.replay.ReplayConfig``; None: its defaults.
+    """
+
+    log: str
+    decode: DecodeJob
+    sheet: Any
+    friction: Any
+    inertia: Any
+    config: Any = None
+
+
+def replay_one(job: ReplayJob) -> Any:
+    """Decode one log and replay it: a ``pipelines.replay.LogReplay``."""
+    from pipelines.replay import ReplayConfig, replay_log
+
+    signals = decode_log(job.decode)
+    return replay_log(job.log, signals, job.sheet, job.friction, job.inertia,
+                      job.config if job.config is not None else ReplayConfig())

@@ -215,9 +215,17 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
                 f1 = _token_end(buf, p, e)
             nbytes = fields[3]
             if nbytes == 0:
-                remote += 1
-                pos = nxt
-                continue
+                # Remote, unless the line's flags field (third after the length) lacks the RTR bit 0x10.
+                q = f1
+                r = p
+                for _ in range(2):
+                    r = _skip(buf, q, e)
+                    q = _token_end(buf, r, e)
+                flags = _number(buf, r, q, 16)
+                if flags < 0 or (flags & 0x10) != 0:
+                    remote += 1
+                    pos = nxt
+                    continue
             if nbytes > 64 or nbytes > width:
                 return k, remote, error_frames, other, 10, line, start
             for j in range(nbytes):

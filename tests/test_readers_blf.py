@@ -1,0 +1,92 @@
+"""Vector BLF reader: python-can's reference files and the real RAV4 BLF against python-can and comma.ai's arrays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from formats_support import (
+    PYTHON_CAN_DIR,
+    RAV4_DIR,
+    assert_same_frames,
+    frames_from_messages,
+    python_can_messages,
+    rav4_frames,
+)
+
+from logtools.readers import read_frames
+
+BLF_FILES = sorted(PYTHON_CAN_DIR.glob("*.blf"))
+
+
+@pytest.mark.parametrize("path", BLF_FILES, ids=lambda p: p.name)
+def test_reference_blf_matches_python_can(path: Path):
+    ours = read_frames(path)
+    expected = frames_from_messages(python_can_messages(path), bus_offset=1)
+    expected.time_s = expected.time_s + (expected.start_time or 0.0) - (ours.start_time or 0.0)
+    # 1 µs: python-can adds the epoch start in float64 (resolution 0.24 µs at 2^30 s); we keep offsets.
+    assert_same_frames(ours, expected, time_tolerance_s=1e-6)
+
+
+def test_issue_1905_fd64_padding():
+    # python-can issue 1905: valid bytes exceed the stored data; CANoe pads with zeros.
+    frames = read_frames(PYTHON_CAN_DIR / "issue_1905.blf")
+    assert (frames.length == 64).all()
+    assert (frames.data[:, 48:] == 0).all() and (frames.data[:, :48] == 0xFF).all()
+
+
+def test_error_frames_counted():
+    frames = read_frames(PYTHON_CAN_DIR / "test_CanErrorFrameExt.blf")
+    assert len(frames) == 0
+    assert frames.metadata["error_frames_skipped"] == 2
+
+
+@pytest.fixture(scope="module")
+def rav4_blf():
+    return read_frames(RAV4_DIR / "rav4_seg40.blf")
+
+
+def test_rav4_blf_matches_comma_arrays(rav4_blf):
+    # Independent oracle: comma.ai's own numpy arrays of the same frames (buses 0 and 1).
+    t = np.load(RAV4_DIR / "CAN_raw_can_t.npy")
+    src = np.load(RAV4_DIR / "CAN_raw_can_src.npy")
+    keep = src < 2
+    assert len(rav4_blf) == int(keep.sum())
+    expected = rav4_frames()
+    assert np.array_equal(np.sort(rav4_blf.frame_id), np.sort(expected.frame_id))
+    # The BLF stores times to 1 ns from its start: offsets equal comma's to 1 µs.
+    np.testing.assert_allclose(np.sort(rav4_blf.time_s), np.sort(t[keep] - t[keep].min()), atol=1e-6)
+
+
+def test_rav4_blf_matches_python_can(rav4_blf):
+    path = RAV4_DIR / "rav4_seg40.blf"
+    expected = frames_from_messages(python_can_messages(path), bus_offset=1)
+    expected.time_s = expected.time_s + expected.start_time - rav4_blf.start_time
+    assert_same_frames(rav4_blf, expected, time_tolerance_s=1e-6)
+
+
+def test_python_can_written_blf_with_objects_split_across_containers(tmp_path):
+    # python-can's writer cuts containers at 128 KiB regardless of object borders: objects span two.
+    expected = rav4_frames(limit=8_000)
+    path = tmp_path / "pc.blf"
+    with can.BLFWriter(str(path)) as writer:
+        writer.max_container_size = 4096  # many containers, many split objects
+        for row in range(len(expected)):
+            writer.on_message_received(
+                can.Message(
+                    timestamp=expected.start_time + expected.time_s[row],
+                    arbitration_id=int(expected.frame_id[row]),
+                    data=bytes(expected.data[row, :8]),
+                    channel=int(expected.bus[row]),
+                    is_extended_id=False,
+                )
+            )
+    ours = read_frames(path)
+    assert len(ours) == len(expected)
+    np.testing.assert_array_equal(ours.frame_id, expected.frame_id)
+    np.testing.assert_array_equal(ours.data, expected.data)
+    # python-can writes channel c as c + 1.
+    np.testing.assert_array_equal(ours.bus, expected.bus + 1)
+    np.testing.assert_allclose(ours.time_s + ours.start_time, expected.time_s + expected.start_time, atol=2e-6)

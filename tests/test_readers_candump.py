@@ -1,0 +1,81 @@
+"""candump reader: checked against python-can's CanutilsLogReader (the oracle) and the real RAV4 frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from formats_support import assert_same_frames, python_can_messages, rav4_frames
+
+from logtools.readers import read_frames
+
+CANDUMP_TEXT = """\
+(1436509052.249713) can0 123#DEADBEEF
+(1436509052.250001) can0 18FEF100#0102030405060708
+(1436509052.250500) can1 0AB##1112233445566778899AABBCC
+(1436509052.251000) can0 123#R
+(1436509052.252000) can0 20000080#0000000000000000
+(1436509052.253000) can1 7FF#
+(1436509052.254000) can0 1F334455##0000102030405060708090A0B0C0D0E0F101112131415161718191A1B1C1D1E1F202122232425262728292A2B2C2D2E2F
+"""
+
+
+@pytest.fixture(scope="module")
+def mixed_log(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("candump") / "mixed.log"
+    path.write_text(CANDUMP_TEXT)
+    return path
+
+
+def test_mixed_frames_match_python_can(mixed_log):
+    frames = read_frames(mixed_log)
+    # Oracle: python-can's reader, data frames only (remote and error frames are skipped by us).
+    messages = [m for m in python_can_messages(mixed_log) if not (m.is_remote_frame or m.is_error_frame)]
+    assert len(frames) == len(messages) == 5
+    names = frames.metadata["bus_names"]
+    for row, message in enumerate(messages):
+        assert names[int(frames.bus[row])] == message.channel
+        assert frames.frame_id[row] == message.arbitration_id
+        assert frames.is_extended[row] == message.is_extended_id
+        assert frames.is_fd[row] == message.is_fd
+        assert frames.length[row] == len(message.data)
+        assert bytes(frames.data[row, : frames.length[row]]) == bytes(message.data)
+        # Absolute time to 1 µs (the format's resolution).
+        assert frames.start_time + frames.time_s[row] == pytest.approx(message.timestamp, abs=1e-6)
+    assert frames.metadata["remote_frames_skipped"] == 1
+    assert frames.metadata["error_frames_skipped"] == 1
+    assert frames.data.shape[1] == 64
+
+
+def test_start_time_and_relative_clock(mixed_log, tmp_path):
+    frames = read_frames(mixed_log)
+    assert frames.start_time == pytest.approx(1436509052.249713, abs=1e-6)
+    assert frames.time_s[0] == 0.0
+    relative = tmp_path / "relative.log"
+    relative.write_text("(0.500000) can0 123#01\n(0.750000) can0 123#02\n")
+    frames = read_frames(relative)
+    # A clock that is not Unix time is kept as the file's own (no start_time).
+    assert frames.start_time is None
+    np.testing.assert_allclose(frames.time_s, [0.5, 0.75], atol=1e-12)
+
+
+def test_python_can_written_rav4_log(tmp_path):
+    expected = rav4_frames(limit=20_000)
+    path = tmp_path / "pc.log"
+    with can.CanutilsLogWriter(str(path), channel="vcan0") as writer:
+        for row in range(len(expected)):
+            writer.on_message_received(
+                can.Message(
+                    timestamp=expected.start_time + expected.time_s[row],
+                    arbitration_id=int(expected.frame_id[row]),
+                    data=bytes(expected.data[row, :8]),
+                    channel=f"can{expected.bus[row]}",
+                    is_extended_id=False,
+                )
+            )
+    frames = read_frames(path)
+    # Tolerance 1 µs: candump's resolution; python-can formats float absolute times.
+    assert_same_frames(frames, expected, time_tolerance_s=1.5e-6)
+    assert frames.metadata["bus_names"] == {0: "can0", 1: "can1"}

@@ -1,0 +1,161 @@
+"""Fleet replay throughput: logs per second serially vs on a local Dask cluster of 2 workers, in one run.
+
+    .venv/bin/python benchmarks/bench_fleet.py [--samples data_samples] [--copies 3] [--workers 2]
+        [--friction out/calibration/friction.toml --inertia out/calibration/inertia.toml]
+
+Each task is one log's full replay: decode (``logtools.read_log``, no cache), the Table 1 gate,
+the estimators (``pipelines.replay.replay_log``) and the report figure (Fig. 3 style PNG).  The
+sample logs are repeated ``--copies`` times as distinct tasks so both workers stay busy.  Both sides
+are warmed first (imports, numba caches), and the cluster's start-up is timed apart.  Prints the
+time per log split into decode / gate / estimate / report, the two throughputs and their ratio, and
+a projection of a 1000-log campaign on N workers.  Without calibration files it calibrates first
+(``calib friction``/``calib inertia`` on the samples, not timed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(PROJECT_ROOT))
+
+
+def timed_replay(job) -> dict:
+    """One log through the chain, each phase timed [s]; returns timings and the estimates only."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from logtools import read_log
+    from pipelines.accuracy import mass_figure
+    from pipelines.estimation.gate import evaluate_gate
+    from pipelines.replay import ReplayConfig, replay_log
+    from pipelines.report.html import render_png
+
+    config = job.config or ReplayConfig()
+    start = time.perf_counter()
+    signals = read_log(job.decode.log_path, dbc=job.decode.dbc_path, signal_map=job.decode.signal_map_path)
+    decoded = time.perf_counter()
+    evaluate_gate(signals, config.gate)
+    gated = time.perf_counter()
+    replay = replay_log(job.log, signals, job.sheet, job.friction, job.inertia, config)
+    estimated = time.perf_counter()
+    figure = mass_figure(replay.trace, job.log, None, config.estimators)
+    render_png(figure)
+    plt.close(figure)
+    reported = time.perf_counter()
+    return {"decode_s": decoded - start, "gate_s": gated - decoded,
+            # replay_log evaluates the gate again: take it out of the estimate's share
+            "estimate_s": max((estimated - gated) - (gated - decoded), 0.0), "report_s": reported - estimated,
+            "estimates": {e.estimator: e.mass_kg for e in replay.estimates}}
+
+
+def _calibrate(samples: Path, workdir: Path) -> tuple[Path, Path]:
+    from calib.cli import main as calib_main
+
+    manifest = pd.read_csv(samples / "manifest.csv")
+    friction, inertia = workdir / "friction.toml", workdir / "inertia.toml"
+    friction_logs = [str(samples / p) for p, k in zip(manifest["log"], manifest["manoeuvre"], strict=True)
+                     if k in ("coastdown", "cruise")]
+    chosen = manifest[manifest["manoeuvre"] == "constant_accel"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert calib_main(["friction", *friction_logs, "--vehicle", str(samples / "vehicle.toml"),
+                           "-o", str(friction)]) == 0
+        argv = ["inertia", *[str(samples / p) for p in chosen["log"]], "--vehicle", str(samples / "vehicle.toml"),
+                "--friction", str(friction), "-o", str(inertia)]
+        masses = pd.to_numeric(chosen["true_mass_kg"], errors="coerce").dropna().unique()
+        if len(masses) == 1:
+            argv += ["--mass", repr(float(masses[0]))]
+        assert calib_main(argv) == 0
+    return friction, inertia
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=Path, default=PROJECT_ROOT / "data_samples")
+    parser.add_argument("--copies", type=int, default=3, help="repeat the sample logs as distinct tasks")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--friction", type=Path)
+    parser.add_argument("--inertia", type=Path)
+    args = parser.parse_args()
+
+    import distributed
+
+    from calib.results import FrictionCalibration, InertiaCalibration
+    from calib.vehicle import VehicleDataSheet
+    from logtools.io import read_toml
+    from pipelines.fleet import DecodeJob, FleetTask, ReplayJob, run_fleet
+
+    samples = args.samples
+    manifest = pd.read_csv(samples / "manifest.csv")
+    with tempfile.TemporaryDirectory() as workdir:
+        if args.friction is None or args.inertia is None:
+            print("calibrating on the samples first (not timed) ...", flush=True)
+            args.friction, args.inertia = _calibrate(samples, Path(workdir))
+        sheet = VehicleDataSheet.from_dict(read_toml(samples / "vehicle.toml"))
+        friction = FrictionCalibration.from_dict(read_toml(args.friction))
+        inertia = InertiaCalibration.from_dict(read_toml(args.inertia))
+    replay_logs = [log for log, kind in zip(manifest["log"], manifest["manoeuvre"], strict=True)
+                   if kind in ("launch", "urban", "constant_accel")] or list(manifest["log"])
+    tasks = [FleetTask(f"{log}#{copy}", ReplayJob(log, DecodeJob(str(samples / log), str(samples / "vehicle.dbc"),
+                                                                 str(samples / "signal_map.toml")),
+                                                  sheet, friction, inertia))
+             for copy in range(args.copies) for log in replay_logs]
+    print(f"{len(tasks)} replays ({len(replay_logs)} logs x {args.copies}) ...", flush=True)
+
+    run_fleet(timed_replay, tasks[:1])  # warm-up: imports, numba caches
+    serial = run_fleet(timed_replay, tasks)
+    assert not serial.failures, serial.failures
+
+    cluster_start = time.perf_counter()
+    cluster = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
+    startup_s = time.perf_counter() - cluster_start
+    try:
+        address = cluster.scheduler_address
+        run_fleet(timed_replay, tasks[: args.workers * 2], scheduler=address)  # warm every worker
+        parallel = run_fleet(timed_replay, tasks, scheduler=address)
+    finally:
+        cluster.close()
+    assert not parallel.failures, parallel.failures
+    # timings differ between runs; the estimates must not
+    identical = all(serial.results[k]["estimates"] == parallel.results[k]["estimates"] for k in serial.results)
+
+    phases = ("decode_s", "gate_s", "estimate_s", "report_s")
+    per_log = {phase: statistics.mean(r[phase] for r in serial.results.values()) for phase in phases}
+    total_per_log = sum(per_log.values())
+    serial_rate = len(tasks) / serial.wall_seconds
+    parallel_rate = len(tasks) / parallel.wall_seconds
+    speedup = parallel_rate / serial_rate
+    print()
+    print("time per log (serial, mean over the tasks):")
+    for phase in phases:
+        print(f"  {phase[:-2]:<9} {1000 * per_log[phase]:8.1f} ms  ({100 * per_log[phase] / total_per_log:4.1f} %)")
+    print(f"  {'total':<9} {1000 * total_per_log:8.1f} ms")
+    print()
+    print(f"serial              : {serial_rate:6.2f} logs/s  ({serial.wall_seconds:.1f} s)")
+    print(f"local cluster, {args.workers} wk : {parallel_rate:6.2f} logs/s  ({parallel.wall_seconds:.1f} s; "
+          f"cluster start-up {startup_s:.1f} s apart)")
+    print(f"speed-up            : {speedup:.2f}x  (target >= 1.7x on 2 cores); estimates identical: {identical}")
+    efficiency = speedup / args.workers
+    print()
+    print(f"projection, 1000 logs (per log {total_per_log:.2f} s, parallel efficiency {efficiency:.2f} "
+          f"per worker, + {startup_s:.0f} s start-up; assumes a core per worker):")
+    for n_workers in (1, 2, 8, 32, 128):
+        seconds = startup_s + 1000 * total_per_log / (n_workers * (1.0 if n_workers == 1 else efficiency))
+        print(f"  {n_workers:4d} workers: {seconds / 60:7.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

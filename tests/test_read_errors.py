@@ -1,0 +1,191 @@
+"""Bad input: one-line errors naming file, position and what was expected; named options to recover.
+
+References: python-can's BLFReader (which silently returns partial data on a truncated file, the
+behaviour the issue asks us not to copy) and hand-made damage whose position we know.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import can
+import numpy as np
+import pytest
+from formats_support import PYTHON_CAN_DIR, RAV4_DIR, rav4_frames
+
+from logtools.errors import LogFormatError
+from logtools.io import sha256_file
+from logtools.readers import read_frames
+from logtools.writers import write_frames
+
+
+@pytest.fixture(scope="module")
+def blf_bytes(tmp_path_factory):
+    frames = rav4_frames(limit=12_000)
+    path = write_frames(frames, tmp_path_factory.mktemp("blf") / "good.blf")
+    return path.read_bytes(), len(frames)
+
+
+def _containers(raw: bytes) -> list[tuple[int, int]]:
+    """(offset, size) of each top-level object, walked independently of the reader."""
+    out = []
+    pos = 144
+    while pos < len(raw):
+        size = int.from_bytes(raw[pos + 8 : pos + 12], "little")
+        out.append((pos, size))
+        pos += size + size % 4
+    return out
+
+
+def test_truncated_blf_raises_where_python_can_is_silent(blf_bytes, tmp_path):
+    raw, total = blf_bytes
+    containers = _containers(raw)
+    assert len(containers) >= 3
+    cut_at = containers[2][0] + containers[2][1] // 2  # in the middle of the third container
+    path = tmp_path / "cut.blf"
+    path.write_bytes(raw[:cut_at])
+    # python-can returns fewer frames and no error: the silent loss the issue describes.
+    partial = list(can.BLFReader(str(path)))
+    assert 0 < len(partial) < total
+    with pytest.raises(LogFormatError) as error:
+        read_frames(path)
+    message = str(error.value)
+    assert "\n" not in message and str(path) in message
+    assert f"byte {containers[2][0]}" in message and "objects" in message and "allow_truncated" in message
+
+
+def test_truncated_blf_keeps_what_was_read(blf_bytes, tmp_path):
+    raw, total = blf_bytes
+    containers = _containers(raw)
+    path = tmp_path / "cut.blf"
+    path.write_bytes(raw[: containers[2][0] + 100])
+    with pytest.warns(UserWarning, match="kept them"):
+        frames = read_frames(path, allow_truncated=True)
+    # Two whole containers of 128 KiB of 48-byte objects: every object wholly inside them is kept.
+    expected = (2 * 128 * 1024) // 48
+    assert len(frames) == expected
+    truncated = frames.metadata["truncated"]
+    assert truncated["byte_offset"] == containers[2][0]
+    assert truncated["frames_read"] == expected and truncated["objects_stated"] == total
+    assert truncated["bytes_dropped"] == 100
+    reference = rav4_frames(limit=expected)
+    np.testing.assert_array_equal(frames.frame_id, reference.frame_id)
+
+
+def test_corrupt_blf_container(blf_bytes, tmp_path):
+    raw, _ = blf_bytes
+    offset, _size = _containers(raw)[1]
+    damaged = bytearray(raw)
+    damaged[offset + 40 : offset + 60] = bytes(20)  # overwrite part of the zlib stream
+    path = tmp_path / "corrupt.blf"
+    path.write_bytes(bytes(damaged))
+    with pytest.raises(LogFormatError, match=rf"byte {offset}: container does not decompress"):
+        read_frames(path)
+
+
+def test_blf_with_fewer_objects_than_its_header(blf_bytes, tmp_path):
+    raw, total = blf_bytes
+    offset, _ = _containers(raw)[-1]
+    path = tmp_path / "short.blf"
+    path.write_bytes(raw[:offset])  # the last container missing: the object it continued is cut off
+    with pytest.raises(LogFormatError, match=r"object cut off by the end of the data"):
+        read_frames(path)
+    # Intact containers but a header (object count at byte 32) stating more objects than there are.
+    header = bytearray(raw)
+    header[32:36] = (total + 5).to_bytes(4, "little")
+    path.write_bytes(bytes(header))
+    with pytest.raises(LogFormatError, match=rf"the header states {total + 5} objects, the file holds {total}"):
+        read_frames(path)
+
+
+def test_garbage_candump_line(tmp_path):
+    path = tmp_path / "bad.log"
+    path.write_text("(1.000000) can0 123#00\n(1.000100) can0 123#0G\n(1.000200) can0 123#00\n")
+    with pytest.raises(LogFormatError, match=r"bad.log: line 2 \(byte 23\): expected the payload as pairs of hex digits"):
+        read_frames(path)
+
+
+def test_half_written_last_candump_line(tmp_path):
+    path = tmp_path / "half.log"
+    path.write_text("(1.000000) can0 123#0011\n(1.000100) can0 123#00112")
+    with pytest.raises(LogFormatError, match=r"line 2 .*half-written last line"):
+        read_frames(path)
+    with pytest.warns(UserWarning, match="dropped"):
+        frames = read_frames(path, allow_truncated=True)
+    assert len(frames) == 1 and frames.metadata["truncated"]["line"] == 2
+
+
+def test_garbage_asc_lines(tmp_path):
+    head = "date Mon Jan 02 10:00:00.000 2023\nbase hex  timestamps absolute\n"
+    path = tmp_path / "bad.asc"
+    path.write_text(head + "   0.1 1  123   Rx   d 8 00 11 22\n   0.2 1  123   Rx   d 1 00\n")
+    with pytest.raises(LogFormatError, match=r"line 3 .*expected as many data bytes as the data length code says"):
+        read_frames(path)
+    path.write_text(head + "this is not an ASC line\n")
+    with pytest.raises(LogFormatError, match=r"line 3 .*expected a header line"):
+        read_frames(path)
+    path.write_text(head + "   0.1 1  123   Qx   d 1 00\n")
+    with pytest.raises(LogFormatError, match=r"line 3 .*expected Rx or Tx"):
+        read_frames(path)
+
+
+def test_backward_timestamps_error_or_sort(tmp_path):
+    path = tmp_path / "back.log"
+    path.write_text("(10.000000) can0 100#01\n(10.200000) can0 100#02\n(10.100000) can0 100#03\n")
+    with pytest.raises(LogFormatError, match=r"back.log: frame 2: time 10.100000 s is before the previous frame's 10.200000 s"):
+        read_frames(path)
+    with pytest.warns(UserWarning, match="sorted"):
+        frames = read_frames(path, on_backwards="sort")
+    assert frames.data[:, 0].tolist() == [1, 3, 2]
+    assert frames.metadata["sorted_backward_jumps"] == 1
+
+
+def test_duplicate_frames_counted_and_dropped(tmp_path):
+    path = tmp_path / "dup.log"
+    path.write_text(
+        "(1.000000) can0 100#01\n(1.000000) can0 100#01\n(1.000000) can0 200#01\n"
+        "(1.000000) can0 100#01\n(1.100000) can0 100#01\n"
+    )
+    frames = read_frames(path)
+    # Two repeats of the first frame (same time, bus, ID and data); the 1.1 s frame is not one.
+    assert len(frames) == 5 and frames.metadata["duplicate_frames"] == 2
+    with pytest.warns(UserWarning, match="dropped 2 exact duplicate"):
+        frames = read_frames(path, duplicates="drop")
+    assert frames.frame_id.tolist() == [0x100, 0x200, 0x100]
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".mf4", ".mcap"])
+def test_empty_file(suffix, tmp_path):
+    path = tmp_path / f"empty{suffix}"
+    path.write_bytes(b"")
+    with pytest.raises(LogFormatError, match="empty file"):
+        read_frames(path)
+
+
+def test_wrong_format_for_suffix(tmp_path):
+    blf = (RAV4_DIR / "rav4_seg40.blf").read_bytes()
+    path = tmp_path / "really_blf.log"
+    path.write_bytes(blf[:4096])
+    with pytest.raises(LogFormatError, match=r"byte 0: content is Vector BLF, but the suffix '.log' means candump"):
+        read_frames(path)
+    path = tmp_path / "really_asc.blf"
+    path.write_bytes((PYTHON_CAN_DIR / "logfile.asc").read_bytes())
+    with pytest.raises(LogFormatError, match=r"expected the Vector BLF signature b'LOGG'"):
+        read_frames(path)
+    path = tmp_path / "ros.mcap"
+    path.write_bytes((RAV4_DIR.parent / "rosbag2-mcap" / "rosbag2_py_test_resources_mcap_talker_talker.mcap").read_bytes())
+    with pytest.raises(LogFormatError, match=r"no channel with message encoding 'logtools.can_frame.v1'.*/topic \(cdr\)"):
+        read_frames(path)
+    with pytest.raises(LogFormatError, match=r"unknown log suffix '\.trc'"):
+        read_frames(PYTHON_CAN_DIR / "test_CanMessage.trc")
+
+
+def test_readers_never_write_their_input(tmp_path):
+    paths = [RAV4_DIR / "rav4_seg40.blf", PYTHON_CAN_DIR / "logfile.asc"]
+    before = [sha256_file(p) for p in paths]
+    for path in paths:
+        read_frames(path)
+    assert [sha256_file(p) for p in paths] == before
+    # The zlib stream of a real container is untouched too (the reader decompresses a copy).
+    raw = paths[0].read_bytes()
+    assert zlib.decompress(raw[144 + 32 : 144 + int.from_bytes(raw[152:156], "little")])

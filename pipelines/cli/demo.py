@@ -46,6 +46,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder (the demo's own)")
     add_fleet_arguments(parser)
     parser.add_argument("--no-cache", action="store_true", help="do not cache decoded signals (OUT/cache)")
+    parser.add_argument("--stages", default=",".join(STAGE_NAMES), type=_stage_list,
+                        help=f"comma-separated stages to run (default all: {','.join(STAGE_NAMES)}); "
+                             "a stage whose inputs were not made is reported as skipped")
     parser.add_argument("--force", action="store_true", help="reuse an output folder the demo did not make")
     parser.set_defaults(func=_do_demo)
 
@@ -346,6 +349,16 @@ STAGES = (
     ("replay", _stage_replay),
     ("ESP", _stage_esp),
 )
+STAGE_NAMES = ("decode", "friction", "inertia", "replay", "esp")
+
+
+def _stage_list(text: str) -> tuple[str, ...]:
+    chosen = tuple(s.strip().lower() for s in text.split(",") if s.strip())
+    unknown = [s for s in chosen if s not in STAGE_NAMES]
+    if unknown or not chosen:
+        raise argparse.ArgumentTypeError(f"unknown stage(s) {', '.join(unknown) or '(none)'}; "
+                                         f"expected some of {','.join(STAGE_NAMES)}")
+    return chosen
 
 
 def _do_demo(args: argparse.Namespace) -> int:
@@ -366,6 +379,7 @@ def _do_demo(args: argparse.Namespace) -> int:
         ("decode", lambda: _stage_decode(args, samples, manifest, output)),
         *((name, (lambda run=run: run(args, samples, manifest, output, state))) for name, run in STAGES),
     ]
+    runners = [(name, run) for (name, run), key in zip(runners, STAGE_NAMES, strict=True) if key in args.stages]
     for number, (name, run) in enumerate(runners, start=1):
         _say(f"[{number}/{len(runners)}] {name} ...")
         stage_start = time.perf_counter()

@@ -1,0 +1,309 @@
+"""``pipelines replay``: a manifest of drive logs through the gate and the mass estimators -> Table 2.
+
+    pipelines replay MANIFEST --vehicle VEHICLE.toml --friction friction.toml --inertia inertia.toml -o OUTDIR
+    pipelines replay MANIFEST --calibration CALDIR -o OUTDIR     # CALDIR/{friction,inertia}.toml [, vehicle.toml]
+
+Writes into OUTDIR: estimates.csv / estimates.parquet (per log and estimator), gate.csv (how much of
+each log passed), traces/<log>.parquet (per sample: signals used, gate state, running estimates),
+table2.md / table2.csv / table2.html (self-contained, figures embedded), figures/<log>.png
+(Fig. 3 style) and summary.json.  Exit status 0, 1 if some log failed (listed with its reason), 2 on
+bad input (a manifest naming missing files lists them all before any work).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from logtools.errors import ConfigError, LogtoolsError
+
+DEFAULT_MANOEUVRES = ("launch", "urban", "constant_accel")
+"""Manoeuvres replayed by default: the accelerating drives (coast-downs and cruises are calibration
+runs that never meet the gate's acceleration condition)."""
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "replay",
+        help="replay drive logs through the Table 1 gate and the mass estimators; Table 2 report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("manifest", type=Path, help="manifest.csv (log, manoeuvre, extra_load_kg, true_mass_kg, ...)")
+    parser.add_argument("--vehicle", type=Path, help="vehicle data sheet TOML (default: CALDIR or manifest folder vehicle.toml)")
+    parser.add_argument("--friction", type=Path, help="friction calibration TOML (calib friction)")
+    parser.add_argument("--inertia", type=Path, help="inertia calibration TOML (calib inertia)")
+    parser.add_argument("--calibration", type=Path, metavar="DIR", help="folder holding friction.toml, inertia.toml [, vehicle.toml]")
+    parser.add_argument("--dbc", type=Path, help="DBC (default: vehicle.dbc beside the manifest)")
+    parser.add_argument("--signal-map", type=Path, help="signal map TOML (default: signal_map.toml beside the manifest)")
+    parser.add_argument("--gate", type=Path, help="gate thresholds TOML (default: pipelines/gate_defaults.toml)")
+    parser.add_argument("--torque-lag", default="calibration",
+                        help="torque-signal delay: 'calibration' (inertia.toml torque_lag_s), 'estimate' (per log), or seconds")
+    parser.add_argument("--estimators", default="paper,rls,rls_observer,kalman", help="comma-separated estimator names")
+    parser.add_argument("--manoeuvre", action="append", dest="manoeuvres",
+                        help=f"replay only these manoeuvres (repeatable; default: {', '.join(DEFAULT_MANOEUVRES)}; 'all')")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="resampling rate of read_log [Hz]")
+    parser.add_argument("--no-figures", action="store_true", help="skip the per-log figures")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    parser.add_argument("--json", action="store_true", help="print per-test and Table 2 rows as JSON")
+    parser.add_argument("--force", action="store_true", help="replace an existing output folder's files")
+    parser.set_defaults(func=_do_replay)
+
+
+# ------------------------------------------------------------------------------------------ inputs
+def read_manifest(path: Path) -> pd.DataFrame:
+    """The manifest CSV: needs ``log`` and ``extra_load_kg``; ``true_mass_kg`` may be empty."""
+    try:
+        manifest = pd.read_csv(path, dtype={"log": str, "manoeuvre": str, "truth": str})
+    except FileNotFoundError:
+        raise
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not a manifest CSV ({exc})") from None
+    missing = [column for column in ("log", "extra_load_kg") if column not in manifest.columns]
+    if missing:
+        raise ConfigError(f"{path}: manifest lacks column(s) {', '.join(missing)} (has {', '.join(manifest.columns)})")
+    for column in ("extra_load_kg", "true_mass_kg"):
+        if column in manifest.columns:
+            values = pd.to_numeric(manifest[column], errors="coerce")
+            bad = manifest[column].notna() & values.isna()
+            if bad.any():
+                line = int(np.flatnonzero(bad.to_numpy())[0]) + 2  # header is line 1
+                raise ConfigError(f"{path}:{line}: {column} is {manifest[column][bad].iloc[0]!r}, expected a number [kg]")
+            manifest[column] = values
+    if "true_mass_kg" not in manifest.columns:
+        manifest["true_mass_kg"] = np.nan
+    if "manoeuvre" not in manifest.columns:
+        manifest["manoeuvre"] = ""
+    manifest["manoeuvre"] = manifest["manoeuvre"].fillna("")
+    return manifest
+
+
+def _resolve_inputs(args: argparse.Namespace) -> dict[str, Path]:
+    base = args.manifest.parent
+    calibration = args.calibration
+    paths: dict[str, Path | None] = {
+        "vehicle": args.vehicle or (calibration / "vehicle.toml" if calibration and (calibration / "vehicle.toml").is_file() else base / "vehicle.toml"),
+        "friction": args.friction or (calibration / "friction.toml" if calibration else None),
+        "inertia": args.inertia or (calibration / "inertia.toml" if calibration else None),
+        "dbc": args.dbc or base / "vehicle.dbc",
+        "signal_map": args.signal_map or base / "signal_map.toml",
+    }
+    absent = [name for name in ("friction", "inertia") if paths[name] is None]
+    if absent:
+        raise ConfigError(f"no {' and no '.join(absent)} calibration: pass --{absent[0]} FILE or --calibration DIR")
+    missing = [f"{name} {path}" for name, path in paths.items() if path is not None and not Path(path).is_file()]
+    if missing:
+        raise ConfigError(f"input files not found: {'; '.join(missing)}")
+    return {name: Path(path) for name, path in paths.items() if path is not None}
+
+
+def log_name(relative: str) -> str:
+    """A file-name-safe name of a log for traces/ and figures/ (its path without suffix)."""
+    stem = str(Path(relative).with_suffix(""))
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_") or "log"
+
+
+def _select(manifest: pd.DataFrame, manoeuvres: list[str] | None) -> pd.DataFrame:
+    chosen = manoeuvres or list(DEFAULT_MANOEUVRES)
+    if "all" in chosen or not manifest["manoeuvre"].astype(bool).any():
+        return manifest
+    return manifest[manifest["manoeuvre"].isin(chosen) | (manifest["manoeuvre"] == "")]
+
+
+# ------------------------------------------------------------------------------------------ command
+def _do_replay(args: argparse.Namespace) -> int:
+    from calib.results import FrictionCalibration, InertiaCalibration
+    from calib.vehicle import VehicleDataSheet
+    from logtools.io import check_output_path, read_toml
+    from pipelines.estimation.gate import GateConfig
+    from pipelines.replay import ESTIMATOR_NAMES, ReplayConfig
+
+    manifest = read_manifest(args.manifest)
+    selected = _select(manifest, args.manoeuvres)
+    if selected.empty:
+        raise ConfigError(f"{args.manifest}: no log of manoeuvre(s) {args.manoeuvres or list(DEFAULT_MANOEUVRES)}")
+    base = args.manifest.parent
+    missing_logs = [log for log in selected["log"] if not (base / log).is_file()]
+    if missing_logs:
+        raise ConfigError(f"{args.manifest}: {len(missing_logs)} log(s) not found: {', '.join(missing_logs)}")
+    inputs = _resolve_inputs(args)
+    sheet = VehicleDataSheet.from_dict(read_toml(inputs["vehicle"]), source=str(inputs["vehicle"]))
+    friction = FrictionCalibration.from_dict(read_toml(inputs["friction"]), source=str(inputs["friction"]))
+    inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))
+    gate_path = args.gate or Path(__file__).resolve().parents[1] / "gate_defaults.toml"
+    gate = GateConfig.from_dict(read_toml(gate_path), source=str(gate_path))
+    estimators = tuple(name.strip() for name in args.estimators.split(",") if name.strip())
+    unknown = [name for name in estimators if name not in ESTIMATOR_NAMES]
+    if unknown:
+        raise ConfigError(f"--estimators: unknown {', '.join(unknown)} (known: {', '.join(ESTIMATOR_NAMES)})")
+    torque_lag: str | float = args.torque_lag
+    if torque_lag not in ("calibration", "estimate"):
+        try:
+            torque_lag = float(torque_lag)
+        except ValueError:
+            raise ConfigError(f"--torque-lag is {args.torque_lag!r}, expected 'calibration', 'estimate' or seconds") from None
+    config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators)
+
+    output = args.output
+    all_inputs = (args.manifest, *inputs.values(), *(base / log for log in selected["log"]))
+    check_output_path(output, args.force, all_inputs)
+    from logtools import read_log
+
+    def load(log: str) -> pd.DataFrame:
+        return read_log(base / log, dbc=inputs["dbc"], signal_map=inputs["signal_map"], rate_hz=args.rate_hz)
+
+    result = run_replay(selected, load, sheet, friction, inertia, config, figures=not args.no_figures)
+    command = " ".join(["pipelines replay", str(args.manifest), *(f"--{k} {v}" for k, v in inputs.items()),
+                        f"--torque-lag {args.torque_lag}", f"-o {output}"])
+    write_outputs(output, result, inputs, gate_path, config, command)
+    if args.json:
+        print(json.dumps(json_summary(result), indent=2, allow_nan=False, default=_json_default))
+    else:
+        _print_summary(result, output)
+    return 1 if result["failures"] else 0
+
+
+def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, figures: bool = True) -> dict[str, Any]:
+    """Load (``load(log) -> canonical DataFrame``) and replay each log with a progress bar; a bad
+    log is recorded with its reason, not raised."""
+    from tqdm import tqdm
+
+    from pipelines.accuracy import figure_png, mass_figure, table2
+    from pipelines.estimation.base import EstimationError
+    from pipelines.replay import LogFailure, estimate_rows, replay_log
+
+    replays, failures, pngs = [], [], {}
+    rows = selected.to_dict("records")
+    for row in tqdm(rows, desc="replay", unit="log", file=sys.stderr, disable=None):
+        log = str(row["log"])
+        try:
+            df = load(log)
+            replay = replay_log(log, df, sheet, friction, inertia, config)
+        except (LogtoolsError, EstimationError, OSError, KeyError, ValueError) as exc:
+            failures.append(LogFailure(log, f"{type(exc).__name__}: {exc}".splitlines()[0]))
+            continue
+        replays.append(replay)
+        if figures:
+            figure = mass_figure(replay.trace, log, row.get("true_mass_kg"), config.estimators)
+            pngs[log] = figure_png(figure)
+    estimates = estimate_rows(replays, selected, failures)
+    table = table2(estimates)
+    gate_rows = [
+        {"log": r.log, "duration_s": r.gate.duration_s, "gated_s": r.gate.gated_s,
+         "gated_pct": 100.0 * r.gate.gated_s / r.gate.duration_s if r.gate.duration_s else 0.0,
+         "n_windows": r.gate.n_windows, "torque_lag_s": r.torque_lag_s,
+         **{f"{k}_pct": 100.0 * v for k, v in r.gate.condition_fractions().items()}}
+        for r in replays
+    ]
+    return {"replays": replays, "failures": failures, "estimates": estimates, "table": table,
+            "gate": pd.DataFrame(gate_rows), "figures": pngs, "config": config}
+
+
+def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path], gate_path: Path, config,
+                  command: str) -> None:
+    from logtools.io import atomic_write, atomic_write_bytes, atomic_write_text, sha256_file
+    from pipelines.accuracy import build_report, table2_markdown
+
+    output.mkdir(parents=True, exist_ok=True)
+    estimates: pd.DataFrame = result["estimates"]
+    table: pd.DataFrame = result["table"]
+
+    def parquet(df: pd.DataFrame):
+        def write(stream) -> None:
+            buffer = io.BytesIO()
+            df.to_parquet(buffer)
+            stream.write(buffer.getvalue())
+        return write
+
+    atomic_write_text(output / "estimates.csv", estimates.to_csv(index=False))
+    atomic_write(output / "estimates.parquet", parquet(estimates))
+    atomic_write_text(output / "gate.csv", result["gate"].to_csv(index=False))
+    atomic_write_text(output / "table2.csv", table.to_csv(index=False))
+    for replay in result["replays"]:
+        atomic_write(output / "traces" / f"{log_name(replay.log)}.parquet", parquet(replay.trace))
+    for log, png in result["figures"].items():
+        atomic_write_bytes(output / "figures" / f"{log_name(log)}.png", png)
+    gate_config = config.gate.to_dict()
+    header = {name: f"{path} sha256 {sha256_file(path)[:16]}" for name, path in inputs.items()}
+    header["gate"] = str(gate_path)
+    header["torque lag"] = str(config.torque_lag)
+    markdown = [
+        "# Mass estimation accuracy (Table 2 per estimator)", "",
+        f"Command: `{command}`", "",
+        "Targets: error of the average within 0.5 %, every test within 3 %, within 5 % after 10 s gated.", "",
+        table2_markdown(table), "",
+        "## Gate thresholds", "",
+        *[f"- {key} = {value}" for key, value in gate_config.items()], "",
+        "## Gated time per log", "",
+        _markdown_table(result["gate"]), "",
+    ]
+    failed = estimates[estimates["status"] != "ok"]
+    if len(failed):
+        markdown += ["## Failed logs", "", *[f"- {r.log}: {r.reason}" for r in failed.itertuples()], ""]
+    atomic_write_text(output / "table2.md", "\n".join(markdown))
+    report = build_report(table, estimates, result["gate"], gate_config, result["figures"], header, command)
+    atomic_write_text(output / "table2.html", report.to_html())
+    atomic_write_text(output / "summary.json",
+                      json.dumps(json_summary(result), indent=2, allow_nan=False, default=_json_default) + "\n")
+
+
+def _markdown_table(df: pd.DataFrame) -> str:
+    if df.empty:
+        return "(none)"
+
+    def cell(value: Any) -> str:
+        return f"{value:.2f}" if isinstance(value, float | np.floating) else str(value)
+
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float | np.floating):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def _json_default(value: Any) -> Any:
+    return _clean(value)
+
+
+def json_summary(result: dict[str, Any]) -> dict[str, Any]:
+    """Per-test rows and Table 2 rows (per estimator), failures and the gate used."""
+    estimates: pd.DataFrame = result["estimates"]
+    ok = estimates[estimates["status"] == "ok"]
+    tests = [
+        {key: _clean(row[key]) for key in ("log", "estimator", "extra_load_kg", "true_mass_kg", "estimate_kg",
+                                           "error_pct", "gated_s", "estimate_std_kg", "early_error_pct")}
+        for row in ok.to_dict("records")
+    ]
+    table = [{key: _clean(value) for key, value in row.items()} for row in result["table"].to_dict("records")]
+    failed = [{"log": f.log, "reason": f.reason} for f in result["failures"]]
+    return {"tests": tests, "table": table, "failed": failed,
+            "gate": {k: _clean(v) for k, v in result["config"].gate.to_dict().items()}}
+
+
+def _print_summary(result: dict[str, Any], output: Path) -> None:
+    table: pd.DataFrame = result["table"]
+    n_ok = len(result["replays"])
+    print(f"replayed {n_ok} log(s), {len(result['failures'])} failed; outputs in {output}")
+    for row in table.itertuples():
+        print(f"  {row.estimator:13s} {row.total_mass_kg:7.1f} kg (+{row.extra_load_kg:.0f}) n={row.n_tests} "
+              f"avg {row.estimate_avg_kg:7.1f} kg ({row.avg_error_pct:+.2f} %) "
+              f"|err| {row.min_abs_error_pct:.2f}-{row.max_abs_error_pct:.2f} %")
+    for failure in result["failures"]:
+        print(f"  failed: {failure.log}: {failure.reason}", file=sys.stderr)

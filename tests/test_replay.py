@@ -1,0 +1,148 @@
+"""Replay of logs: per-log results, partial failure, Table 2 arithmetic, the command's bad-input paths.
+
+References: the synthetic launches' true masses (``pipelines.estimation.synthetic``, exact model),
+and Table 2 statistics recomputed by hand from the per-test rows.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from logtools.errors import MissingSignalError
+from logtools.io import write_toml
+from pipelines.accuracy import table2, table2_markdown
+from pipelines.cli import main
+from pipelines.cli.replay import json_summary, run_replay
+from pipelines.estimation.base import EstimationError
+from pipelines.estimation.synthetic import (
+    SHEET_DICT,
+    SyntheticSensors,
+    SyntheticVehicle,
+    synthetic_launch,
+    synthetic_sheet,
+)
+from pipelines.replay import ESTIMATOR_NAMES, ReplayConfig, replay_log
+
+SHEET = synthetic_sheet()
+SENSORS = SyntheticSensors(torque_noise_N_m=1.0, acceleration_noise_mps2=0.03, wheel_speed_noise_mps=0.01)
+LOADS = (0.0, 300.0)
+
+
+@pytest.fixture(scope="session")
+def campaign() -> tuple[pd.DataFrame, dict[str, pd.DataFrame], SyntheticVehicle]:
+    """Two launches per load (true mass known), one log without engine torque, one that never accelerates."""
+    rows, logs = [], {}
+    base = SyntheticVehicle()
+    for load in LOADS:
+        vehicle = SyntheticVehicle(mass_kg=1810.0 + load)
+        for seed in range(2):
+            name = f"launch_{load:.0f}_{seed}.log"
+            logs[name] = synthetic_launch(vehicle, SENSORS, engine_torque_N_m=150 + 10 * seed, seed=seed)
+            rows.append({"log": name, "manoeuvre": "launch", "extra_load_kg": load, "true_mass_kg": vehicle.mass_kg})
+    logs["no_torque.log"] = logs["launch_0_0.log"].drop(columns="engine_torque")
+    logs["idle.log"] = synthetic_launch(base, engine_torque_N_m=10, duration_s=5)  # never 0.1 g
+    for name in ("no_torque.log", "idle.log"):
+        rows.append({"log": name, "manoeuvre": "launch", "extra_load_kg": 0.0, "true_mass_kg": 1810.0})
+    return pd.DataFrame(rows), logs, base
+
+
+def test_replay_log_estimates_and_trace(campaign) -> None:
+    _, logs, _ = campaign
+    vehicle = SyntheticVehicle(mass_kg=2110.0)
+    replay = replay_log("launch_300_0.log", logs["launch_300_0.log"], SHEET, vehicle.friction_calibration(),
+                        vehicle.inertia_calibration())
+    assert replay.gate.gated_s > 2.0
+    for name in ESTIMATOR_NAMES:
+        estimate = replay.estimate(name)
+        # tolerance 0.5 %: sensor noise on a 2110 kg launch whose model is exact
+        assert estimate.mass_kg == pytest.approx(2110.0, rel=5e-3), name
+        assert estimate.mass_std_kg > 0
+        # dm/dgain: a torque gain error is amplified (resistances do not scale with it): > m
+        assert estimate.mass_per_torque_gain_kg > 2110.0
+        assert replay.trace[f"mass_{name}_kg"].notna().any()
+    for column in ("engine_torque", "gated", "window", "gate_speed_ratio", "force_N", "mass_kalman_smoothed_kg"):
+        assert column in replay.trace.columns
+
+
+def test_missing_signal_and_never_gated_are_named(campaign) -> None:
+    _, logs, base = campaign
+    with pytest.raises(MissingSignalError, match="engine_torque"):
+        replay_log("x", logs["no_torque.log"], SHEET, base.friction_calibration(), base.inertia_calibration())
+    with pytest.raises(EstimationError, match=r"never passes the gate .*acceleration 0 %"):
+        replay_log("x", logs["idle.log"], SHEET, base.friction_calibration(), base.inertia_calibration())
+
+
+def test_run_replay_partial_failure_and_table2(campaign) -> None:
+    manifest, logs, base = campaign
+    # truth-calibrated: friction and inertia of the synthetic vehicle (they do not depend on mass)
+    result = run_replay(manifest, logs.__getitem__, SHEET, base.friction_calibration(), base.inertia_calibration(),
+                        ReplayConfig(estimators=("paper", "kalman")), figures=False)
+    assert sorted(f.log for f in result["failures"]) == ["idle.log", "no_torque.log"]
+    estimates = result["estimates"]
+    assert set(estimates.loc[estimates.status == "failed", "reason"].str.split(":").str[0]) == {
+        "MissingSignalError", "EstimationError"}
+    table = result["table"]
+    assert len(table) == 4  # 2 estimators x 2 loads
+    # Table 2 by hand from the per-test rows
+    ok = estimates[(estimates.status == "ok") & (estimates.estimator == "paper") & (estimates.extra_load_kg == 300)]
+    row = table[(table.estimator == "paper") & (table.extra_load_kg == 300)].iloc[0]
+    assert row.n_tests == 2
+    assert row.estimate_avg_kg == pytest.approx(ok.estimate_kg.mean())
+    assert row.avg_error_pct == pytest.approx(100 * (ok.estimate_kg.mean() - 2110) / 2110)
+    assert row.max_abs_error_pct == pytest.approx((100 * (ok.estimate_kg - 2110) / 2110).abs().max())
+    assert abs(row.avg_error_pct) < 0.5 and row.max_abs_error_pct < 3.0  # issue 5 targets, exact model
+    summary = json.loads(json.dumps(json_summary(result)))
+    assert {"log", "extra_load_kg", "true_mass_kg", "estimate_kg", "error_pct", "gated_s", "estimator"} <= set(
+        summary["tests"][0])
+    assert {"total_mass_kg", "extra_load_kg", "n_tests", "estimate_avg_kg", "avg_error_pct", "min_abs_error_pct",
+            "max_abs_error_pct", "estimator"} <= set(summary["table"][0])
+
+
+def test_table2_by_hand() -> None:
+    rows = pd.DataFrame({
+        "log": ["a", "b", "c"], "estimator": ["paper"] * 3, "extra_load_kg": [0.0, 0.0, 0.0],
+        "true_mass_kg": [1800.0, 1800.0, 1800.0], "estimate_kg": [1818.0, 1791.0, 1800.0],
+        "early_error_pct": [1.0, -6.0, np.nan], "status": ["ok"] * 3,
+    })
+    row = table2(rows).iloc[0]
+    assert row.estimate_avg_kg == pytest.approx(1803.0)  # (1818 + 1791 + 1800) / 3
+    assert row.avg_error_pct == pytest.approx(100 * 3 / 1800)
+    assert row.min_abs_error_pct == pytest.approx(0.0)
+    assert row.max_abs_error_pct == pytest.approx(1.0)  # 18 / 1800
+    assert row.early_max_abs_error_pct == pytest.approx(6.0)
+    assert not row.meets_target  # the early estimate missed 5 %
+    assert "1800 kg (0 kg)" in table2_markdown(table2(rows))
+
+
+def _write_inputs(folder: Path, vehicle: SyntheticVehicle) -> dict[str, Path]:
+    paths = {"vehicle": folder / "vehicle.toml", "friction": folder / "friction.toml", "inertia": folder / "inertia.toml"}
+    write_toml(paths["vehicle"], SHEET_DICT)
+    write_toml(paths["friction"], vehicle.friction_calibration().to_dict())
+    write_toml(paths["inertia"], vehicle.inertia_calibration().to_dict())
+    return paths
+
+
+def test_command_lists_every_missing_log_before_work(tmp_path: Path, capsys) -> None:
+    paths = _write_inputs(tmp_path, SyntheticVehicle())
+    (tmp_path / "manifest.csv").write_text(
+        "log,manoeuvre,extra_load_kg,true_mass_kg\nlogs/a.log,launch,0,1810\nlogs/b.log,launch,300,2110\n")
+    status = main(["replay", str(tmp_path / "manifest.csv"), "--vehicle", str(paths["vehicle"]),
+                   "--friction", str(paths["friction"]), "--inertia", str(paths["inertia"]),
+                   "-o", str(tmp_path / "out")])
+    assert status == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "2 log(s) not found: logs/a.log, logs/b.log" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_command_rejects_a_bad_manifest_value(tmp_path: Path, capsys) -> None:
+    _write_inputs(tmp_path, SyntheticVehicle())
+    (tmp_path / "manifest.csv").write_text("log,extra_load_kg\na.log,heavy\n")
+    status = main(["replay", str(tmp_path / "manifest.csv"), "--calibration", str(tmp_path), "-o", str(tmp_path / "o")])
+    assert status == 2
+    assert "manifest.csv:2: extra_load_kg is 'heavy'" in capsys.readouterr().err

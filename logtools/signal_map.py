@@ -1,0 +1,205 @@
+"""Signal maps: bind a vehicle's DBC to the canonical glossary (TOML).
+
+One table per canonical signal::
+
+    [signals.engine_speed]
+    message = "EMS11"          # DBC message name
+    signal = "N"               # DBC signal name
+    unit = "rpm"               # optional: overrides an absent or ambiguous DBC unit
+    factor = 1.0               # optional: extra scale applied after the unit conversion
+    bus = 0                    # optional: only frames of this bus
+
+    [signals.steering_wheel_angle]
+    message = "STEER_ANGLE_SENSOR"
+    signals = ["STEER_ANGLE", "STEER_FRACTION"]   # summed (same message and unit), then converted
+    unit = "deg"
+
+The canonical value is ``(sum of the DBC signals' physical values) * unit factor + unit offset``,
+times ``factor``; the unit conversion comes from ``logtools.units`` (an explicit table) and must
+land on the glossary's SI unit.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cantools.database import Database
+
+from logtools.errors import ConfigError, SignalMapError
+from logtools.glossary import GLOSSARY
+from logtools.io import read_toml
+from logtools.units import DIMENSIONLESS, UnitConversion, UnknownUnitError, same_si_unit, unit_conversion
+
+_KEYS = {"message", "signal", "signals", "unit", "factor", "bus"}
+
+
+@dataclass(frozen=True)
+class SignalBinding:
+    """Where one canonical signal comes from.
+
+    Attributes:
+        canonical: glossary name.
+        message: DBC message name.
+        signals: DBC signal names, summed (usually one).
+        unit: unit string overriding the DBC's (None: the DBC's unit).
+        factor: extra scale after the unit conversion [1].
+        bus: only frames of this bus (None: any bus).
+    """
+
+    canonical: str
+    message: str
+    signals: tuple[str, ...]
+    unit: str | None = None
+    factor: float = 1.0
+    bus: int | None = None
+
+
+@dataclass(frozen=True)
+class SignalMap:
+    """The bindings of a vehicle's DBC to the glossary, and the file they came from."""
+
+    bindings: Mapping[str, SignalBinding]
+    source: str = "<signal map>"
+
+    def __iter__(self):
+        return iter(self.bindings.values())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.bindings
+
+    def __getitem__(self, name: str) -> SignalBinding:
+        return self.bindings[name]
+
+    def validate(self, dbc: Database, source: str | None = None) -> dict[str, UnitConversion]:
+        """Check every binding against ``dbc``; return canonical name -> conversion to SI.
+
+        The returned conversion includes the map's ``factor``.
+
+        Raises:
+            SignalMapError: naming the map file, the canonical signal, what is missing in the DBC
+                (``source``) and the close matches; or a unit that is unknown or does not convert to
+                the glossary's unit.
+        """
+        dbc_name = source or getattr(dbc, "logtools_source", "the DBC")
+        messages = {message.name: message for message in dbc.messages}
+        conversions: dict[str, UnitConversion] = {}
+        for binding in self.bindings.values():
+            where = f"{self.source}: [signals.{binding.canonical}]"
+            message = messages.get(binding.message)
+            if message is None:
+                close = difflib.get_close_matches(binding.message, list(messages), n=5, cutoff=0.5)
+                raise SignalMapError(
+                    f"{where}: message {binding.message!r} is not in {dbc_name}; close matches: "
+                    f"{', '.join(close) or 'none'}"
+                )
+            names = {signal.name: signal for signal in message.signals}
+            units = set()
+            for signal_name in binding.signals:
+                signal = names.get(signal_name)
+                if signal is None:
+                    close = difflib.get_close_matches(signal_name, list(names), n=5, cutoff=0.5)
+                    elsewhere = [m.name for m in dbc.messages if any(s.name == signal_name for s in m.signals)]
+                    hint = f"; found in message(s) {', '.join(elsewhere)}" if elsewhere else ""
+                    raise SignalMapError(
+                        f"{where}: message {binding.message} in {dbc_name} has no signal {signal_name!r}; "
+                        f"close matches: {', '.join(close) or 'none'}{hint}"
+                    )
+                units.add((signal.unit or "").strip())
+            target = GLOSSARY[binding.canonical].unit
+            if binding.unit is not None:
+                unit = binding.unit
+            elif len(units) > 1:
+                raise SignalMapError(
+                    f"{where}: the summed signals have different units {sorted(units)} in {dbc_name}; "
+                    "state `unit` in the map"
+                )
+            else:
+                unit = units.pop()
+            if unit == "" and target in DIMENSIONLESS:
+                conversion = UnitConversion(target, 1.0)
+            else:
+                try:
+                    conversion = unit_conversion(unit)
+                except UnknownUnitError:
+                    stated = "stated in the map" if binding.unit is not None else f"of {binding.message}.{binding.signals[0]} in {dbc_name}"
+                    raise SignalMapError(
+                        f"{where}: unknown unit {unit!r} {stated}; state `unit = \"...\"` with one of "
+                        f"logtools.units.UNITS (the glossary unit is {target})"
+                    ) from None
+                if not same_si_unit(conversion.si_unit, target):
+                    raise SignalMapError(
+                        f"{where}: unit {unit!r} converts to {conversion.si_unit}, but {binding.canonical} "
+                        f"is in {target}"
+                    )
+            conversions[binding.canonical] = UnitConversion(
+                target, conversion.factor * binding.factor, conversion.offset * binding.factor
+            )
+        return conversions
+
+
+def signal_map_from_dict(data: Mapping[str, Any], source: str = "<signal map>") -> SignalMap:
+    """Build a :class:`SignalMap` from parsed TOML (the ``[signals.<name>]`` tables).
+
+    Raises:
+        SignalMapError: a malformed table, an unknown key or an unknown canonical name (with the
+            close glossary names).
+    """
+    tables = data.get("signals")
+    if not isinstance(tables, Mapping) or not tables:
+        raise SignalMapError(f"{source}: expected [signals.<canonical name>] tables, found keys {sorted(data)}")
+    extra = set(data) - {"signals", "vehicle", "dbc", "description"}
+    if extra:
+        raise SignalMapError(f"{source}: unknown top-level key(s) {sorted(extra)}; expected [signals.<name>] tables")
+    bindings: dict[str, SignalBinding] = {}
+    for canonical, table in tables.items():
+        where = f"{source}: [signals.{canonical}]"
+        if canonical not in GLOSSARY:
+            close = difflib.get_close_matches(canonical, list(GLOSSARY), n=3, cutoff=0.5)
+            raise SignalMapError(
+                f"{where}: {canonical!r} is not a canonical signal; close matches: {', '.join(close) or 'none'}"
+            )
+        if not isinstance(table, Mapping):
+            raise SignalMapError(f"{where}: expected a table with message and signal, found {table!r}")
+        unknown = set(table) - _KEYS
+        if unknown:
+            raise SignalMapError(f"{where}: unknown key(s) {sorted(unknown)}; expected {sorted(_KEYS)}")
+        message = table.get("message")
+        if not isinstance(message, str) or not message:
+            raise SignalMapError(f"{where}: expected message = \"<DBC message name>\"")
+        if ("signal" in table) == ("signals" in table):
+            raise SignalMapError(f"{where}: expected exactly one of signal = \"NAME\" or signals = [\"A\", \"B\"]")
+        names = [table["signal"]] if "signal" in table else table["signals"]
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+            raise SignalMapError(f"{where}: signal names must be non-empty strings, found {names!r}")
+        unit = table.get("unit")
+        if unit is not None and not isinstance(unit, str):
+            raise SignalMapError(f"{where}: unit must be a string, found {unit!r}")
+        factor = table.get("factor", 1.0)
+        if isinstance(factor, bool) or not isinstance(factor, (int, float)) or factor == 0:
+            raise SignalMapError(f"{where}: factor must be a non-zero number, found {factor!r}")
+        bus = table.get("bus")
+        if bus is not None and (isinstance(bus, bool) or not isinstance(bus, int)):
+            raise SignalMapError(f"{where}: bus must be an integer, found {bus!r}")
+        bindings[canonical] = SignalBinding(canonical, message, tuple(names), unit, float(factor), bus)
+    return SignalMap(bindings, source)
+
+
+def load_signal_map(path: str | Path) -> SignalMap:
+    """Read a signal-map TOML file.
+
+    Raises:
+        FileNotFoundError: no such file.
+        SignalMapError: malformed TOML or tables (naming the file).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such signal map")
+    try:
+        data = read_toml(path)
+    except ConfigError as error:
+        raise SignalMapError(str(error)) from None
+    return signal_map_from_dict(data, source=str(path))

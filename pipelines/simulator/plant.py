@@ -1,0 +1,561 @@
+"""The longitudinal plant: a fixed-step (1 ms) numba integrator of engine, converter, gearbox,
+wheels with slip, and the body on a graded road in wind.
+
+Degrees of freedom (rad/s, m/s): engine omega_E, turbine omega_T, driven-axle wheels omega_d
+(front, with final drive and half shafts), free-axle wheels omega_f (rear), vehicle speed v, distance
+x; plus the engine torque lag, brake-pressure lag, pedal lag and the driver's and idle controller's
+integrators.  Rigid couplings merge DOFs: in gear with no shift under way omega_T = i omega_d
+(i = i_TM i_FD), with the lock-up clutch closed omega_E = omega_T.
+
+Equations (SI):
+- engine: J_E domega_E/dt = T_Ein - T_oilpump - T_pump - T_lockup (eq. 1 of the paper, with the
+  converter pump as the load); T_Ein follows T_closed + throttle (T_full - T_closed) with a
+  first-order lag;
+- converter: T_pump = (omega_E / K(SR))^2, T_turbine = R_TC(SR) T_pump (its characteristic curves);
+- gearbox: input torque T_in less the friction loss T_loss(g, omega_T, T_in) times i (eq. 2-3);
+  during a shift's inertia phase the on-coming clutch slips with capacity T_c toward synchronism;
+- wheels: J dω/dt = T_drive - T_brake - r F_x with the tire force F_x(kappa) of a magic formula in the
+  slip kappa = (omega r - v) / max(|v|, v_0) (eq. 4 with slip);
+- body: m dv/dt = F_x,front + F_x,rear - F_rolling - F_aero - m g sin(grade) (eq. 5 plus grade).
+
+The wheel/body coupling (tire slip) is stiff at low speed, so it is integrated linearly implicitly
+(backward Euler on the linearised tire, brake and road-load forces); engine and turbine are explicit.
+Every work term is accumulated as (the torque or force used in the update) x (mean of old and new
+speed) x h, which makes the discrete energy balance close to rounding error: the energy test
+checks that no force is missing or has a wrong sign.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from calib.vehicle import STANDARD_GRAVITY
+
+from .vehicle import TrueVehicle
+
+# ---------------------------------------------------------------- recorded channels
+CHANNELS = (
+    "time_s", "speed_mps", "acceleration_mps2", "distance_m", "grade_rad", "head_wind_mps",
+    "engine_speed_rad_s", "turbine_speed_rad_s", "driven_wheel_speed_rad_s", "free_wheel_speed_rad_s",
+    "engine_torque_Nm", "pump_torque_Nm", "turbine_torque_Nm", "speed_ratio",
+    "gear", "gear_shift_active", "lockup_engaged", "accelerator_pedal", "brake_pressure_Pa",
+    "tire_force_driven_N", "tire_force_free_N", "rolling_force_N", "aero_force_N",
+    "friction_torque_input_Nm", "gearbox_input_torque_Nm", "brake_torque_Nm",
+    "normal_load_front_N", "normal_load_rear_N", "torque_reduction",
+    "gearbox_state", "lockup_state", "engaged_gear",
+    "energy_engine_J", "energy_kinetic_J", "energy_potential_J", "energy_switch_J",
+    "loss_converter_J", "loss_lockup_J", "loss_shift_clutch_J", "loss_friction_J", "loss_oil_pump_J",
+    "loss_tire_J", "loss_brake_J", "loss_rolling_J", "loss_aero_J", "loss_merge_J",
+)
+CH = {name: index for index, name in enumerate(CHANNELS)}
+N_CHANNELS = len(CHANNELS)
+
+# ---------------------------------------------------------------- scalar parameter vector
+_PARAMS = (
+    "mass", "g", "r", "J_E", "tau_E", "w_idle", "w_max", "idle_kp", "idle_ki", "oil0", "oil1",
+    "J_T", "J_out", "J_w", "i_FD", "t_torque", "t_inertia", "t_recovery", "dip",
+    "lu_on", "lu_off", "lu_cap", "lu_time", "down_offset",
+    "c_kappa", "mf_C", "mu", "v_low", "kb_front", "kb_rear", "tau_brake",
+    "f0", "f1", "f4", "rho_cdA", "wheelbase", "a_cg", "h_cg",
+    "kp", "ki", "kff", "tau_pedal", "brake_per_unit", "deadband",
+    "stop_speed", "head_wind",
+)
+P = {name: index for index, name in enumerate(_PARAMS)}
+(_MASS, _G, _R, _JE, _TAUE, _WIDLE, _WMAX, _IDLEKP, _IDLEKI, _OIL0, _OIL1,
+ _JT, _JOUT, _JW, _IFD, _TTQ, _TIN, _TREC, _DIP,
+ _LUON, _LUOFF, _LUCAP, _LUTIME, _DOWNOFF,
+ _CKAPPA, _MFC, _MU, _VLOW, _KBF, _KBR, _TAUB,
+ _F0, _F1, _F4, _RHOCDA, _WB, _ACG, _HCG,
+ _KP, _KI, _KFF, _TAUP, _BRAKEU, _DEADB,
+ _STOPV, _WIND) = range(len(_PARAMS))
+
+# initial-state vector
+_INIT = ("v", "w_E", "w_T", "w_d", "w_f", "T_E", "driver_integral", "idle_integral", "lockup_state",
+         "gear", "pedal", "brake_pressure")
+INIT = {name: index for index, name in enumerate(_INIT)}
+
+
+def pack_parameters(vehicle: TrueVehicle, mass_kg: float, stop_speed_mps: float, head_wind_mps: float,
+                    ) -> dict[str, np.ndarray]:
+    """Flatten a TrueVehicle into the arrays the kernel takes."""
+    e, c, t, w, b, d = (vehicle.engine, vehicle.converter, vehicle.transmission, vehicle.wheels,
+                        vehicle.body, vehicle.driver)
+    scalar = np.zeros(len(_PARAMS))
+    values = {
+        "mass": mass_kg, "g": STANDARD_GRAVITY, "r": w.effective_radius_m, "J_E": e.inertia_kg_m2,
+        "tau_E": e.torque_time_constant_s, "w_idle": e.idle_speed_rad_s, "w_max": e.max_speed_rad_s,
+        "idle_kp": e.idle_gain_per_rad_s, "idle_ki": e.idle_integral_gain, "oil0": e.oil_pump_torque_Nm,
+        "oil1": e.oil_pump_torque_per_rad_s, "J_T": t.turbine_inertia_kg_m2, "J_out": t.output_inertia_kg_m2,
+        "J_w": w.wheel_inertia_kg_m2, "i_FD": t.final_drive_ratio, "t_torque": t.torque_phase_s,
+        "t_inertia": t.inertia_phase_s, "t_recovery": t.recovery_phase_s, "dip": t.torque_dip_fraction,
+        "lu_on": c.lockup_on_speed_mps, "lu_off": c.lockup_off_speed_mps, "lu_cap": c.lockup_capacity_Nm,
+        "lu_time": c.lockup_engage_time_s, "down_offset": t.downshift_offset_mps,
+        "c_kappa": w.slip_stiffness_per_load, "mf_C": w.shape_factor, "mu": w.friction_coefficient,
+        "v_low": w.low_speed_m_s, "kb_front": w.brake_torque_per_Pa_front, "kb_rear": w.brake_torque_per_Pa_rear,
+        "tau_brake": w.brake_time_constant_s, "f0": b.rolling_f0, "f1": b.rolling_f1, "f4": b.rolling_f4,
+        "rho_cdA": b.air_density_kg_m3 * b.drag_coefficient * b.frontal_area_m2,
+        "wheelbase": b.wheelbase_m, "a_cg": b.front_axle_to_cg_m, "h_cg": b.cg_height_m,
+        "kp": d.speed_gain_per_mps, "ki": d.integral_gain_per_m, "kff": d.feedforward_per_mps2,
+        "tau_pedal": d.pedal_time_constant_s, "brake_per_unit": d.brake_pressure_per_unit_Pa,
+        "deadband": d.brake_deadband, "stop_speed": stop_speed_mps, "head_wind": head_wind_mps,
+    }
+    for name, value in values.items():
+        scalar[P[name]] = value
+    lockup_gear = np.zeros(8)
+    for gear in c.lockup_gears:
+        lockup_gear[gear] = 1.0
+    n_gears = len(t.gear_ratios)
+    up_low = np.full(8, 1e9)
+    up_high = np.full(8, 1e9)
+    up_low[1:n_gears] = t.upshift_speed_low_mps
+    up_high[1:n_gears] = t.upshift_speed_high_mps
+    def per_gear(values_by_gear: tuple[float, ...], neutral: float) -> np.ndarray:
+        out = np.full(8, neutral)
+        out[1:n_gears + 1] = values_by_gear
+        return out
+    return {
+        "scalar": scalar,
+        "engine_speed_grid": np.asarray(e.speed_rad_s, float),
+        "full_load": np.asarray(e.full_load_torque_Nm, float),
+        "closed_throttle": np.asarray(e.closed_throttle_torque_Nm, float),
+        "sr_grid": np.asarray(c.speed_ratio, float),
+        "tr_grid": np.asarray(c.torque_ratio, float),
+        "k_grid": np.asarray(c.capacity_factor, float),
+        "gear_ratio": per_gear(t.gear_ratios, 0.0),
+        "gear_inertia": per_gear(t.gear_set_inertia_kg_m2, 0.0),
+        "drag": per_gear(t.drag_torque_Nm, 0.3),
+        "spin": per_gear(t.spin_loss_Nm_per_rad_s, 0.001),
+        "mesh": per_gear(t.mesh_loss_fraction, 0.0),
+        "lockup_gear": lockup_gear,
+        "up_low": up_low,
+        "up_high": up_high,
+        "n_gears": np.array([n_gears], np.int64),
+    }
+
+
+# ---------------------------------------------------------------- numba helpers
+@njit(cache=True)
+def _interp(x, xs, ys):
+    """Linear interpolation held at the ends (np.interp semantics) for one scalar."""
+    n = xs.size
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xs[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    f = (x - xs[lo]) / (xs[hi] - xs[lo])
+    return ys[lo] + f * (ys[hi] - ys[lo])
+
+
+@njit(cache=True)
+def converter_torques(w_E, w_T, sr_grid, tr_grid, k_grid):
+    """Pump (load on engine) and turbine torques [N*m] and SR [1] of the converter.
+
+    Drive (omega_T <= omega_E): T_pump = (omega_E / K(SR))^2, T_turbine = R_TC(SR) T_pump.
+    Overrun (omega_T > omega_E): the flow reverses, T = -(omega_T / K(omega_E / omega_T))^2, ratio 1.
+    """
+    if w_E > 1e-3 and w_T <= w_E:
+        sr = max(w_T, 0.0) / w_E
+        k = _interp(sr, sr_grid, k_grid)
+        tp = (w_E / k) ** 2
+        return tp, _interp(sr, sr_grid, tr_grid) * tp, sr
+    if w_T > 1e-3:
+        sr_reverse = max(w_E, 0.0) / w_T
+        k = _interp(sr_reverse, sr_grid, k_grid)
+        tp = -((w_T / k) ** 2)
+        return tp, tp, w_T / max(w_E, 1e-3)
+    return 0.0, 0.0, 1.0
+
+
+@njit(cache=True)
+def friction_torque(gear, torque_in, w_T, drag, spin, mesh):
+    """Gearbox friction loss at the input [N*m]: (d0_g + d1_g |omega_T| + mu_g |T_in|) sgn(omega_T), smoothed."""
+    return (drag[gear] + spin[gear] * abs(w_T) + mesh[gear] * abs(torque_in)) * math.tanh(w_T / 2.0)
+
+
+@njit(cache=True)
+def _tire(s, v, fz, c_kappa, mf_c, mu, v_low):
+    """Axle force [N] and its slope d F / d (omega r - v) [N/(m/s)] from the magic formula."""
+    denom = max(abs(v), v_low)
+    kappa = s / denom
+    d = mu * fz
+    b = c_kappa / (mf_c * mu)
+    bk = b * kappa
+    phi = mf_c * math.atan(bk)
+    force = d * math.sin(phi)
+    slope = d * mf_c * math.cos(phi) * b / (1.0 + bk * bk) / denom
+    return force, max(slope, 0.0)
+
+
+@njit(cache=True)
+def _brake(cap, w, eps):
+    """Brake torque on a wheel [N*m] (opposing rotation, saturated near standstill) and its slope."""
+    x = w / eps
+    if x > 1.0:
+        return -cap, 0.0
+    if x < -1.0:
+        return cap, 0.0
+    return -cap * x, cap / eps
+
+
+@njit(cache=True)
+def integrate(h, n_steps, record_every, sp, eng_grid, full_load, closed_thr, sr_grid, tr_grid, k_grid,
+              gear_ratio, gear_inertia, drag, spin, mesh, lockup_gear, up_low, up_high, n_gears_arr,
+              ctl_dt, sched_mode, sched_thr, sched_brake, sched_vref, sched_aref, sched_gear, sched_luinh,
+              grade_x, grade_v, init, out):
+    """Integrate the plant for ``n_steps`` of ``h`` [s]; write every ``record_every``-th state into
+    ``out`` (rows x CHANNELS).  Returns the number of rows written (a stop condition may end early)."""
+    n_gears = n_gears_arr[0]
+    m = sp[_MASS]
+    g = sp[_G]
+    r = sp[_R]
+    J_E = sp[_JE]
+    J_T = sp[_JT]
+    J_o = sp[_JOUT] + 2.0 * sp[_JW]
+    J_f = 2.0 * sp[_JW]
+    i_FD = sp[_IFD]
+    wind = sp[_WIND]
+    w_eps = 0.2
+    # state
+    v = init[0]
+    w_E = init[1]
+    w_T = init[2]
+    w_d = init[3]
+    w_f = init[4]
+    T_E = init[5]
+    drv_int = init[6]
+    idle_int = init[7]
+    lu_state = int(init[8])
+    gear = int(init[9])  # engaged / reported gear
+    pedal = init[10]
+    p_brake = init[11]
+    x = 0.0
+    gbox = 1 if gear > 0 else 0
+    shift_phase = 0
+    phase_t = 0.0
+    new_gear = gear
+    upshift = False
+    t_c = 0.0
+    slip0 = 0.0
+    since_shift = 10.0
+    lu_t = 0.0
+    a_prev = 0.0
+    # energies
+    e_engine = 0.0
+    e_pot = 0.0
+    e_switch = 0.0
+    l_conv = 0.0
+    l_lu = 0.0
+    l_clutch = 0.0
+    l_fric = 0.0
+    l_oil = 0.0
+    l_tire = 0.0
+    l_brake = 0.0
+    l_roll = 0.0
+    l_aero = 0.0
+    l_merge = 0.0
+    n_ctl = sched_mode.size
+    rows = 0
+    for step in range(n_steps):
+        t = step * h
+        k = min(int(t / ctl_dt + 1e-9), n_ctl - 1)
+        theta = math.atan(_interp(x, grade_x, grade_v))
+        # ------------------------------------------------------------ driver
+        if sched_mode[k] == 1:
+            err = sched_vref[k] - v
+            u = sp[_KFF] * sched_aref[k] + sp[_KP] * err + sp[_KI] * drv_int
+            if -0.2 < u < 1.0 or (u >= 1.0 and err < 0.0) or (u <= -0.2 and err > 0.0):
+                drv_int += err * h  # anti-windup: integrate only while unsaturated
+            thr_dem = min(max(u, 0.0), 1.0)
+            brk_dem = max(-u - sp[_DEADB], 0.0) * sp[_BRAKEU] + sched_brake[k]
+            if sched_vref[k] <= 0.0 and v < 0.5:
+                thr_dem = 0.0
+        else:
+            thr_dem = sched_thr[k]
+            brk_dem = sched_brake[k]
+        pedal += (thr_dem - pedal) * h / sp[_TAUP]
+        p_brake += (brk_dem - p_brake) * h / sp[_TAUB]
+        # ------------------------------------------------------------ gear selection
+        cmd = sched_gear[k]
+        target = gear if shift_phase == 0 else new_gear
+        if cmd == 0:
+            target = 0
+        elif cmd <= n_gears:
+            target = cmd
+        elif shift_phase == 0 and since_shift > 1.0:
+            base = gear if gear > 0 else 1
+            target = base
+            if base < n_gears and v > up_low[base] + pedal * (up_high[base] - up_low[base]):
+                target = base + 1
+            elif base > 1 and v < up_low[base - 1] + pedal * (up_high[base - 1] - up_low[base - 1]) - sp[_DOWNOFF]:
+                target = base - 1
+        since_shift += h
+        if shift_phase == 0 and target != gear:
+            if target == 0:
+                if gear > 0:
+                    e_switch += 0.5 * gear_inertia[gear] * w_T * w_T  # KE that leaves with the disengaged gear set
+                gear = 0
+                new_gear = 0
+                gbox = 0
+                if lu_state != 0:
+                    lu_state = 0
+            else:
+                new_gear = target
+                upshift = gear > 0 and target > gear
+                if lu_state != 0:
+                    lu_state = 0
+                shift_phase = 1
+                phase_t = 0.0
+                since_shift = 0.0
+                if gear == 0:
+                    phase_t = sp[_TTQ]  # from neutral: no torque phase
+        # ------------------------------------------------------------ shift phases
+        reduction = 0.0
+        if shift_phase == 1:
+            phase_t += h
+            if upshift:
+                reduction = sp[_DIP] * min(phase_t / sp[_TTQ], 1.0)
+            if phase_t >= sp[_TTQ]:
+                # inertia phase: the on-coming clutch slips; the gear sets of the new gear spin up
+                old_j = J_T + (gear_inertia[gear] if gear > 0 else 0.0)
+                e_switch += 0.5 * (old_j - (J_T + gear_inertia[new_gear])) * w_T * w_T
+                gbox = 2
+                shift_phase = 2
+                phase_t = 0.0
+                slip0 = w_T - gear_ratio[new_gear] * i_FD * w_d
+                t_c = -1.0  # computed below once the input torque is known
+        elif shift_phase == 2:
+            phase_t += h
+            if upshift:
+                reduction = sp[_DIP]
+        elif shift_phase == 3:
+            phase_t += h
+            if upshift:
+                reduction = sp[_DIP] * max(1.0 - phase_t / sp[_TREC], 0.0)
+            if phase_t >= sp[_TREC]:
+                shift_phase = 0
+        # ------------------------------------------------------------ lock-up command
+        engaged_gear = new_gear if gbox == 2 else gear
+        allowed = (gbox == 1 and shift_phase == 0 and gear > 0 and lockup_gear[gear] > 0.5
+                   and sched_luinh[k] == 0 and pedal < 0.85
+                   and (v > sp[_LUON] or (lu_state != 0 and v > sp[_LUOFF])))
+        if not allowed:
+            lu_state = 0
+        elif lu_state == 0:
+            lu_state = 1
+            lu_t = 0.0
+        # ------------------------------------------------------------ engine
+        idle_err = sp[_WIDLE] - w_E
+        if pedal < 0.05:
+            idle_int += sp[_IDLEKI] * idle_err * h
+            idle_int = min(max(idle_int, 0.0), 0.3)
+        thr_idle = min(max(sp[_IDLEKP] * idle_err + idle_int, 0.0), 0.4)
+        thr = min(pedal + thr_idle, 1.0)
+        if w_E > sp[_WMAX]:
+            thr = 0.0
+        t_full = _interp(w_E, eng_grid, full_load)
+        t_closed = _interp(w_E, eng_grid, closed_thr)
+        t_target = t_closed + thr * (1.0 - reduction) * (t_full - t_closed)
+        if w_E < 30.0:  # stalled engine: no combustion torque
+            t_target = 0.0
+        T_E += (t_target - T_E) * h / sp[_TAUE]
+        t_oil = (sp[_OIL0] + sp[_OIL1] * abs(w_E)) * math.tanh(w_E / 5.0)
+        # ------------------------------------------------------------ converter / lock-up
+        t_lu = 0.0
+        if lu_state == 2:
+            t_pump = 0.0
+            t_turb = 0.0
+            sr = 1.0
+            t_in = T_E - t_oil
+        else:
+            t_pump, t_turb, sr = converter_torques(w_E, w_T, sr_grid, tr_grid, k_grid)
+            if lu_state == 1:
+                lu_t += h
+                t_lu = sp[_LUCAP] * min(lu_t / sp[_LUTIME], 1.0) * math.tanh((w_E - w_T) / 2.0)
+            t_in = t_turb + t_lu
+        # ------------------------------------------------------------ powertrain torque on the driven wheels
+        i_eng = gear_ratio[engaged_gear] * i_FD
+        t_fric = 0.0
+        t_clutch = 0.0
+        if gbox == 1:
+            t_fric = friction_torque(gear, t_in, w_T, drag, spin, mesh)
+            j_in = J_T + gear_inertia[gear] + (J_E if lu_state == 2 else 0.0)
+            J_d = J_o + j_in * i_eng * i_eng
+            t_pt = i_eng * (t_in - t_fric)
+        elif gbox == 2:
+            t_fric = friction_torque(new_gear, t_in, w_T, drag, spin, mesh)
+            j_in = J_T + gear_inertia[new_gear]
+            slip = w_T - i_eng * w_d
+            if t_c < 0.0:
+                direction = -1.0 if slip0 > 0.0 else 1.0  # the turbine must slow down (upshift) or speed up
+                t_c = max(j_in * abs(slip0) / sp[_TIN] - direction * t_in, 20.0)
+            t_c_eff = t_c * (1.0 + 2.0 * phase_t)  # capacity rises until synchronism is reached
+            t_clutch = t_c_eff * math.tanh(slip / 0.3)
+            J_d = J_o
+            t_pt = i_eng * t_clutch
+        else:
+            t_fric = friction_torque(0, t_in, w_T, drag, spin, mesh)
+            j_in = J_T
+            J_d = J_o
+            t_pt = 0.0
+        # ------------------------------------------------------------ wheels and body (linearly implicit)
+        cos_t = math.cos(theta)
+        sin_t = math.sin(theta)
+        weight = m * g * cos_t
+        transfer = m * (a_prev + g * sin_t) * sp[_HCG] / sp[_WB]
+        fz_front = max(weight * (sp[_WB] - sp[_ACG]) / sp[_WB] - transfer, 0.1 * weight)
+        fz_rear = max(weight - fz_front, 0.1 * weight)
+        f_d, k_d = _tire(w_d * r - v, v, fz_front, sp[_CKAPPA], sp[_MFC], sp[_MU], sp[_VLOW])
+        f_f, k_f = _tire(w_f * r - v, v, fz_rear, sp[_CKAPPA], sp[_MFC], sp[_MU], sp[_VLOW])
+        tb_d, cb_d = _brake(sp[_KBF] * max(p_brake, 0.0), w_d, w_eps)
+        tb_f, cb_f = _brake(sp[_KBR] * max(p_brake, 0.0), w_f, w_eps)
+        coef = sp[_F0] + sp[_F1] * abs(v) + sp[_F4] * v * v * v * v
+        roll_sat = min(max(v / 0.05, -1.0), 1.0)
+        f_roll = coef * weight * roll_sat
+        c_roll = coef * weight / 0.05 if abs(v) < 0.05 else 0.0
+        air = v + wind
+        f_aero = 0.5 * sp[_RHOCDA] * air * abs(air)
+        c_aero = sp[_RHOCDA] * abs(air)
+        f_grade = m * g * sin_t
+        A_d = J_d / h + k_d * r * r + cb_d
+        a_d = (t_pt + tb_d - r * f_d) / A_d
+        b_d = r * k_d / A_d
+        A_f = J_f / h + k_f * r * r + cb_f
+        a_f = (tb_f - r * f_f) / A_f
+        b_f = r * k_f / A_f
+        lhs = m / h + c_roll + c_aero + k_d * (1.0 - r * b_d) + k_f * (1.0 - r * b_f)
+        rhs = f_d + f_f - f_roll - f_aero - f_grade + k_d * r * a_d + k_f * r * a_f
+        dv = rhs / lhs
+        dw_d = a_d + b_d * dv
+        dw_f = a_f + b_f * dv
+        # forces actually used in the update (linearised at the new state)
+        f_d1 = f_d + k_d * (r * dw_d - dv)
+        f_f1 = f_f + k_f * (r * dw_f - dv)
+        tb_d1 = tb_d - cb_d * dw_d
+        tb_f1 = tb_f - cb_f * dw_f
+        f_roll1 = f_roll + c_roll * dv
+        f_aero1 = f_aero + c_aero * dv
+        v_new = v + dv
+        w_d_new = w_d + dw_d
+        w_f_new = w_f + dw_f
+        v_avg = 0.5 * (v + v_new)
+        wd_avg = 0.5 * (w_d + w_d_new)
+        wf_avg = 0.5 * (w_f + w_f_new)
+        # ------------------------------------------------------------ engine and turbine DOFs
+        if gbox == 1:
+            w_T_new = i_eng * w_d_new
+            if lu_state == 2:
+                w_E_new = w_T_new
+            else:
+                w_E_new = w_E + (T_E - t_oil - t_pump - t_lu) * h / J_E
+        else:
+            w_T_new = w_T + (t_in - t_fric - t_clutch) * h / j_in
+            w_E_new = w_E + (T_E - t_oil - t_pump - t_lu) * h / J_E
+        wE_avg = 0.5 * (w_E + w_E_new)
+        wT_avg = 0.5 * (w_T + w_T_new)
+        # ------------------------------------------------------------ energy accounting
+        e_engine += T_E * wE_avg * h
+        l_oil += t_oil * wE_avg * h
+        if lu_state != 2:
+            l_conv += (t_pump * wE_avg - t_turb * wT_avg) * h
+            l_lu += t_lu * (wE_avg - wT_avg) * h
+        l_fric += t_fric * wT_avg * h
+        if gbox == 2:
+            l_clutch += t_clutch * (wT_avg - i_eng * wd_avg) * h
+        l_tire += (f_d1 * (r * wd_avg - v_avg) + f_f1 * (r * wf_avg - v_avg)) * h
+        l_brake -= (tb_d1 * wd_avg + tb_f1 * wf_avg) * h
+        l_roll += f_roll1 * v_avg * h
+        l_aero += f_aero1 * v_avg * h
+        e_pot += f_grade * v_avg * h
+        a_prev = dv / h
+        v = v_new
+        w_d = w_d_new
+        w_f = w_f_new
+        w_T = w_T_new
+        w_E = max(w_E_new, 0.0)
+        x += v_avg * h
+        # ------------------------------------------------------------ synchronisation events
+        if gbox == 2:
+            slip = w_T - i_eng * w_d
+            if slip * slip0 <= 0.0 or abs(slip) < 0.3 or phase_t > 2.0:
+                ke0 = 0.5 * j_in * w_T * w_T + 0.5 * J_o * w_d * w_d
+                w_d = (J_o * w_d + j_in * i_eng * w_T) / (J_o + j_in * i_eng * i_eng)
+                w_T = i_eng * w_d
+                l_merge += ke0 - 0.5 * (J_o + j_in * i_eng * i_eng) * w_d * w_d
+                gbox = 1
+                gear = new_gear
+                shift_phase = 3
+                phase_t = 0.0
+        if lu_state == 1 and gbox == 1 and lu_t > 0.1 and abs(w_E - w_T) < 0.5:
+            j_rigid = J_o + (J_T + gear_inertia[gear]) * i_eng * i_eng
+            ke0 = 0.5 * J_E * w_E * w_E + 0.5 * j_rigid * w_d * w_d
+            w_d = (j_rigid * w_d + J_E * i_eng * w_E) / (j_rigid + J_E * i_eng * i_eng)
+            w_T = i_eng * w_d
+            w_E = w_T
+            l_merge += ke0 - 0.5 * (j_rigid + J_E * i_eng * i_eng) * w_d * w_d
+            lu_state = 2
+        # ------------------------------------------------------------ record
+        if step % record_every == 0:
+            j_in_now = J_T + (gear_inertia[new_gear] if gbox == 2 else (gear_inertia[gear] if gear > 0 else 0.0))
+            row = out[rows]
+            row[0] = t + h
+            row[1] = v
+            row[2] = a_prev
+            row[3] = x
+            row[4] = theta
+            row[5] = wind
+            row[6] = w_E
+            row[7] = w_T
+            row[8] = w_d
+            row[9] = w_f
+            row[10] = T_E
+            row[11] = t_pump
+            row[12] = t_turb
+            row[13] = sr
+            row[14] = gear
+            row[15] = 1.0 if shift_phase != 0 else 0.0
+            row[16] = 1.0 if lu_state == 2 else 0.0
+            row[17] = pedal
+            row[18] = max(p_brake, 0.0)
+            row[19] = f_d1
+            row[20] = f_f1
+            row[21] = f_roll1
+            row[22] = f_aero1
+            row[23] = t_fric
+            row[24] = t_in
+            row[25] = -(tb_d1 + tb_f1)
+            row[26] = fz_front
+            row[27] = fz_rear
+            row[28] = reduction
+            row[29] = gbox
+            row[30] = lu_state
+            row[31] = engaged_gear
+            row[32] = e_engine
+            row[33] = (0.5 * m * v * v + 0.5 * J_E * w_E * w_E + 0.5 * j_in_now * w_T * w_T
+                       + 0.5 * J_o * w_d * w_d + 0.5 * J_f * w_f * w_f)
+            row[34] = e_pot
+            row[35] = e_switch
+            row[36] = l_conv
+            row[37] = l_lu
+            row[38] = l_clutch
+            row[39] = l_fric
+            row[40] = l_oil
+            row[41] = l_tire
+            row[42] = l_brake
+            row[43] = l_roll
+            row[44] = l_aero
+            row[45] = l_merge
+            rows += 1
+            if sp[_STOPV] == sp[_STOPV] and t > 1.0 and v < sp[_STOPV]:
+                break
+    return rows

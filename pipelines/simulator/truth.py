@@ -1,0 +1,218 @@
+"""The simulator's truth as the calibration and the estimator should see it.
+
+Never read by the pipeline; only tests and the accuracy report compare with it.
+
+- Road load: a least-squares quadratic ``A + B v + C v^2`` of the plant's true rolling + aero law
+  at the log's mass, zero wind and grade, over 20-120 km/h (SAE J2263 form).
+- Friction per gear: what eq. 6 of the paper minus the road load gives in a steady cruise at the
+  reference mass on a flat road without wind, computed from the plant's equations at that operating
+  point (``steady_cruise``): ``F_friction = T_Ein R_TC(SR) i_TM i_FD / r_eff - F_road(v)``.  It
+  contains the gearbox drag, spin and mesh losses and the oil pump, referred to the wheel.
+- Inertia per gear: *measured* on noise-free internal signals of simulated constant-acceleration
+  runs at the reference mass (three accelerations per gear, flat, no wind): the slope of the
+  regression of ``T_Ein R_TC(SR) i / r - R_total(v) - m a`` on the true ``a``, i.e. exactly eq. 7
+  of the paper as a mass ``m_eq = J_eq / r^2``.  It includes the rotating parts, the engine's
+  acceleration through the converter and the part of the mesh loss that grows with torque.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .vehicle import TrueVehicle, aero_drag_force, rolling_resistance_force
+
+ROAD_LOAD_FIT_SPEEDS_MPS = np.linspace(20.0, 120.0, 51) / 3.6
+# Cruise speeds per gear [km/h] of the campaign, and where the truth friction is stated.
+CRUISE_SPEEDS_KMH: dict[int, tuple[float, ...]] = {
+    1: (10.0, 15.0, 20.0),
+    2: (20.0, 30.0, 40.0),
+    3: (30.0, 45.0, 60.0),
+    4: (45.0, 60.0, 80.0),
+    5: (60.0, 80.0, 100.0),
+    6: (80.0, 100.0, 120.0),
+}
+# Constant-acceleration runs per gear: (start, end) speed [km/h] and accelerations [m/s^2].
+CONSTANT_ACCEL_SPEEDS_KMH: dict[int, tuple[float, float]] = {1: (8.0, 30.0), 2: (18.0, 55.0), 3: (30.0, 80.0)}
+CONSTANT_ACCEL_RATES_MPS2: dict[int, tuple[float, ...]] = {1: (0.6, 1.0, 1.4), 2: (0.5, 0.8, 1.1), 3: (0.35, 0.55, 0.75)}
+
+
+def road_law(vehicle: TrueVehicle, speed_mps: np.ndarray | float, mass_kg: float) -> np.ndarray:
+    """The plant's true road load on a flat road without wind [N]: rolling + aero."""
+    return rolling_resistance_force(vehicle, speed_mps, mass_kg) + aero_drag_force(vehicle, speed_mps)
+
+
+def road_load_truth(vehicle: TrueVehicle, mass_kg: float) -> dict[str, float]:
+    """Quadratic fit A + B v + C v^2 of the true road law over 20-120 km/h at ``mass_kg`` [kg]."""
+    v = ROAD_LOAD_FIT_SPEEDS_MPS
+    c, b, a = np.polyfit(v, road_law(vehicle, v, mass_kg), 2)
+    return {"a_N": float(a), "b_N_per_mps": float(b), "c_N_per_mps2": float(c), "mass_kg": float(mass_kg)}
+
+
+def _tire_slip(vehicle: TrueVehicle, force_N: float, normal_load_N: float) -> float:
+    """Inverse magic formula: slip kappa [1] giving axle force [N] (linear range)."""
+    w = vehicle.wheels
+    d = w.friction_coefficient * normal_load_N
+    b = w.slip_stiffness_per_load / (w.shape_factor * w.friction_coefficient)
+    ratio = np.clip(force_N / d, -0.999, 0.999)
+    return float(np.tan(np.arcsin(ratio) / w.shape_factor) / b)
+
+
+def steady_cruise(vehicle: TrueVehicle, gear: int, speed_mps: float, mass_kg: float, grade: float = 0.0,
+                  head_wind_mps: float = 0.0, lockup: bool | None = None) -> dict[str, float]:
+    """Steady operating point of the plant in ``gear`` at ``speed_mps`` [m/s] (eq. 1-6 at rest).
+
+    Returns engine/turbine speed [rad/s], T_Ein [N*m], SR [1], throttle [1], lockup (0/1), the eq. 6
+    force ``T_Ein R_TC i / r`` [N], the road load [N] and their difference, the friction loss [N].
+    """
+    e, c, t, w = vehicle.engine, vehicle.converter, vehicle.transmission, vehicle.wheels
+    if lockup is None:
+        lockup = gear in c.lockup_gears and speed_mps > c.lockup_on_speed_mps
+    r = w.effective_radius_m
+    i = vehicle.overall_ratio(gear)
+    theta = float(np.arctan(grade))
+    road = float(rolling_resistance_force(vehicle, speed_mps, mass_kg, theta) + aero_drag_force(
+        vehicle, speed_mps, head_wind_mps))
+    force = road + mass_kg * 9.80665 * np.sin(theta)
+    b = vehicle.body
+    weight = mass_kg * 9.80665 * np.cos(theta)
+    fz_front = weight * (b.wheelbase_m - b.front_axle_to_cg_m) / b.wheelbase_m - mass_kg * 9.80665 * np.sin(
+        theta) * b.cg_height_m / b.wheelbase_m
+    kappa = _tire_slip(vehicle, force, fz_front)
+    w_wheel = (speed_mps + kappa * max(speed_mps, w.low_speed_m_s)) / r
+    w_T = i * w_wheel
+    th = np.tanh(w_T / 2.0)
+    d0, d1, mu = t.drag_torque_Nm[gear - 1], t.spin_loss_Nm_per_rad_s[gear - 1], t.mesh_loss_fraction[gear - 1]
+    wheel_torque = force * r
+    # i (T_in - (d0 + d1 w_T + mu |T_in|) th) = wheel torque
+    t_in = (wheel_torque / i + (d0 + d1 * w_T) * th) / (1.0 - mu * th)
+    if t_in < 0.0:
+        t_in = (wheel_torque / i + (d0 + d1 * w_T) * th) / (1.0 + mu * th)
+
+    def oil(w_E: float) -> float:
+        return (e.oil_pump_torque_Nm + e.oil_pump_torque_per_rad_s * abs(w_E)) * np.tanh(w_E / 5.0)
+
+    if lockup:
+        w_E = w_T
+        sr = 1.0
+        torque_ratio = 1.0
+        t_engine = t_in + oil(w_E)
+    else:
+        sr_grid = np.asarray(c.speed_ratio)
+
+        def turbine_excess(w_E: float) -> float:
+            sr_ = w_T / w_E
+            k = np.interp(sr_, sr_grid, c.capacity_factor)
+            return float(np.interp(sr_, sr_grid, c.torque_ratio) * (w_E / k) ** 2 - t_in)
+
+        if t_in <= 0.0:
+            raise ValueError(f"steady cruise with an open converter needs positive drive torque (gear {gear}, "
+                             f"{speed_mps:.1f} m/s)")
+        w_E = brentq(turbine_excess, w_T * 1.000001, w_T * 20.0)
+        sr = w_T / w_E
+        torque_ratio = float(np.interp(sr, sr_grid, c.torque_ratio))
+        k = np.interp(sr, sr_grid, c.capacity_factor)
+        t_engine = (w_E / k) ** 2 + oil(w_E)
+    t_full = float(np.interp(w_E, e.speed_rad_s, e.full_load_torque_Nm))
+    t_closed = float(np.interp(w_E, e.speed_rad_s, e.closed_throttle_torque_Nm))
+    throttle = (t_engine - t_closed) / (t_full - t_closed)
+    eq6 = t_engine * torque_ratio * i / r
+    return {
+        "engine_speed_rad_s": float(w_E), "turbine_speed_rad_s": float(w_T), "wheel_speed_rad_s": float(w_wheel),
+        "engine_torque_Nm": float(t_engine), "speed_ratio": float(sr), "throttle": float(throttle),
+        "lockup": float(lockup), "eq6_force_N": float(eq6), "road_load_N": force,
+        "friction_force_N": float(eq6 - force), "slip": kappa,
+    }
+
+
+@lru_cache(maxsize=8)
+def friction_truth(vehicle: TrueVehicle) -> dict[str, dict[str, list[float]]]:
+    """Friction loss at the wheel per gear [N] at the campaign's cruise speeds, reference mass."""
+    out: dict[str, dict[str, list[float]]] = {}
+    for gear, speeds_kmh in CRUISE_SPEEDS_KMH.items():
+        if gear > len(vehicle.transmission.gear_ratios):
+            continue
+        speeds = [s / 3.6 for s in speeds_kmh]
+        forces = [steady_cruise(vehicle, gear, v, vehicle.reference_mass_kg)["friction_force_N"] for v in speeds]
+        out[str(gear)] = {"speed_mps": speeds, "force_N": forces}
+    return out
+
+
+def friction_force_truth(vehicle: TrueVehicle, gear: int, speed_mps: np.ndarray | float) -> np.ndarray:
+    """True friction loss [N] in ``gear``, linear in speed between the stated points, held beyond."""
+    entry = friction_truth(vehicle)[str(gear)]
+    return np.interp(speed_mps, entry["speed_mps"], entry["force_N"])
+
+
+@lru_cache(maxsize=8)
+def inertia_truth(vehicle: TrueVehicle) -> dict[str, dict[str, float]]:
+    """Equivalent mass per gear 1-3 [kg], measured on noise-free constant-acceleration runs (eq. 7)."""
+    from . import manoeuvres
+    from .simulation import run_plant
+
+    sheet = vehicle.data_sheet()
+    mass = vehicle.reference_mass_kg
+    r = vehicle.wheels.effective_radius_m
+    out: dict[str, dict[str, float]] = {}
+    for gear, (v0, v1) in CONSTANT_ACCEL_SPEEDS_KMH.items():
+        accelerations: list[np.ndarray] = []
+        residuals: list[np.ndarray] = []
+        for rate in CONSTANT_ACCEL_RATES_MPS2[gear]:
+            run = manoeuvres.constant_acceleration(gear, rate, v0 / 3.6, v1 / 3.6)
+            states = run_plant(vehicle, run, mass, record_every=10)
+            start, end = run.description["ramp_start_s"] + 1.0, run.description["ramp_end_s"] - 0.3
+            window = (states["time_s"] > start) & (states["time_s"] < end) & (states["lockup_engaged"] == 0)
+            s = states[window]
+            traction = (s["engine_torque_Nm"] * sheet.torque_ratio(s["speed_ratio"]) * vehicle.overall_ratio(gear)
+                        / r)
+            v = s["speed_mps"].to_numpy()
+            resistance = road_law(vehicle, v, mass) + friction_force_truth(vehicle, gear, v)
+            accelerations.append(s["acceleration_mps2"].to_numpy())
+            residuals.append(traction.to_numpy() - resistance - mass * s["acceleration_mps2"].to_numpy())
+        a = np.concatenate(accelerations)
+        y = np.concatenate(residuals)
+        slope, intercept = np.polyfit(a, y, 1)
+        rotating = _rigid_equivalent_mass(vehicle, gear)
+        out[str(gear)] = {"equivalent_mass_kg": float(slope), "intercept_N": float(intercept),
+                          "rigid_rotating_mass_kg": rotating}
+    return out
+
+
+def _rigid_equivalent_mass(vehicle: TrueVehicle, gear: int) -> float:
+    """The rotating parts alone, (J_wheels + J_out + (J_T + J_gear) i^2) / r^2 [kg], for comparison."""
+    t, w = vehicle.transmission, vehicle.wheels
+    i = vehicle.overall_ratio(gear)
+    j = 4 * w.wheel_inertia_kg_m2 + t.output_inertia_kg_m2 + (t.turbine_inertia_kg_m2
+                                                              + t.gear_set_inertia_kg_m2[gear - 1]) * i * i
+    return float(j / w.effective_radius_m**2)
+
+
+def truth_sidecar(vehicle: TrueVehicle, log: str, manoeuvre: Any, extra_load_kg: float,
+                  sensor: dict[str, Any], realised_grade: np.ndarray) -> dict[str, Any]:
+    """The truth sidecar JSON (schema in COMMON.md)."""
+    mass = vehicle.mass_kg(extra_load_kg)
+    grade = manoeuvre.grade.summary()
+    grade.update({"realised_min": float(np.min(realised_grade)), "realised_max": float(np.max(realised_grade)),
+                  "realised_mean": float(np.mean(realised_grade)), "unit": "rise/run"})
+    return {
+        "log": log,
+        "manoeuvre": manoeuvre.kind,
+        "extra_load_kg": float(extra_load_kg),
+        "true_mass_kg": mass,
+        "road_load": road_load_truth(vehicle, mass),
+        "friction": friction_truth(vehicle),
+        "inertia": inertia_truth(vehicle),
+        "grade": grade,
+        "wind": {"head_wind_mps": manoeuvre.head_wind_mps, "direction": manoeuvre.direction},
+        "sensor": sensor,
+        "manoeuvre_parameters": manoeuvre.description,
+        "definitions": {
+            "road_load": "quadratic fit of the true rolling + aero law over 20-120 km/h at true_mass_kg, no wind/grade",
+            "friction": "eq. 6 force T_Ein R_TC i / r minus the true road load in steady cruise at the reference "
+                        f"mass {vehicle.reference_mass_kg} kg, flat road, no wind",
+            "inertia": "slope of eq. 7 residual on true a_x over noise-free constant-acceleration runs",
+        },
+    }

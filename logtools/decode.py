@@ -218,8 +218,14 @@ def decode_message_frames(
                 physical = physical.copy()
             physical[~valid] = np.nan
         if choices and signal.choices:
-            labels = {int(key): str(value) for key, value in signal.choices.items()}
-            physical = pd.Series(physical).map(lambda v, labels=labels: labels.get(int(v), v) if v == v else v).to_numpy()
+            # cantools looks choices up by the raw value; unlabelled values stay numeric
+            number = _to_number(signal, raw)
+            labelled = physical.astype(object)
+            for key, label in signal.choices.items():
+                labelled[number == int(key)] = str(label)
+            if valid is not None:
+                labelled[~valid] = np.nan
+            physical = labelled
         values[signal.name] = physical
 
     if report is not None:

@@ -113,8 +113,12 @@ def test_invalid_frame_id_skips_only_that_message():
         ' SG_ B : 0|8@1+ (1,0) [0|255] "" ECU\n\n'
         'CM_ SG_ 1075054137 A "gone";\n'
     )
-    with pytest.warns(DbcRepairWarning, match=r"line 9: message BAD: frame ID 1075054137 .* not a valid"):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         database = load_dbc_string(text, source="t.dbc")
+    messages = [str(w.message) for w in caught]
+    assert any(m.startswith("t.dbc: line 9: message BAD: frame ID 1075054137") and "not a valid" in m for m in messages)
+    assert "t.dbc: line 15: statement about skipped message 1075054137 skipped" in messages
     assert [m.name for m in database.messages] == ["GOOD"]
 
 

@@ -140,6 +140,23 @@ def test_truncated_frames_decode_what_fits(databases):
                 assert np.isnan(table[signal.name].iloc[row])
 
 
+def test_choices_decode_to_labels_when_asked(databases):
+    # Reference: cantools decode_message(decode_choices=True): the VAL_ label where one exists.
+    database = databases["toyota_new_mc_pt_generated.dbc"]
+    message = database.get_message_by_name("GEAR_PACKET")
+    rng = np.random.default_rng(3)
+    payloads = [rng.integers(0, 256, message.length, dtype=np.uint8).tobytes() for _ in range(50)]
+    frames = make_frames([message.frame_id] * 50, [False] * 50, payloads)
+    labelled = decode(frames, database, choices=True)["GEAR_PACKET"]
+    numeric = decode(frames, database)["GEAR_PACKET"]
+    for row, payload in enumerate(payloads):
+        expected = database.decode_message(message.frame_id, payload, decode_choices=True)
+        for name, value in expected.items():
+            if message.get_signal_by_name(name).choices:
+                assert str(labelled[name].iloc[row]) == str(value)
+            assert numeric[name].dtype.kind in "iuf"
+
+
 def test_unknown_frames_are_counted_not_decoded(databases):
     database = databases["toyota_new_mc_pt_generated.dbc"]
     frames = make_frames([0x7FF, 0x7FF, 0x1ABCDE, 0xAA], [False, False, True, False], [b"\0" * 8] * 4)

@@ -75,18 +75,21 @@ class LaneChangeCourse:
                             ((12.0, 25.5, lanes[0][2], lanes[1][2]), (36.5, 49.0, lanes[1][2], lanes[2][2])))
 
     def driver_path(self, x_m: np.ndarray, front_length_m: float, rear_length_m: float,
-                    margin_m: float = 0.15) -> np.ndarray:
-        """The line a driver aims the CG at [m]: it moves over only once the rear of the body has
-        left a lane and is across before the front enters the next, and keeps to the side of each
-        lane that shortens the next move (``margin_m`` from the cones).  front/rear_length_m:
-        body extent ahead of / behind the CG [m]."""
+                    margin_m: float = 0.15, body_fraction: float = 0.25) -> np.ndarray:
+        """The line a driver aims the CG at [m]: the move starts once ``body_fraction`` of the body
+        behind the CG has left a lane and ends that much of the front before the next (the body
+        yaws, so the rear corner trails inside), and keeps to the side of each lane that shortens
+        the next move (``margin_m`` from the cones).  front/rear_length_m: body extent ahead of /
+        behind the CG [m]."""
         lanes = self.lanes()
         half = 0.5 * self.vehicle_width_m + margin_m
         entry_y = lanes[0][2] + max(0.5 * lanes[0][3] - half, 0.0)
         side_y = lanes[1][2] - max(0.5 * lanes[1][3] - half, 0.0)
         exit_y = lanes[2][2] + max(0.5 * lanes[2][3] - half, 0.0)
-        first = (12.0 + rear_length_m, max(25.5 - front_length_m, 12.0 + rear_length_m + 1.0), entry_y, side_y)
-        second = (36.5 + rear_length_m, max(49.0 - front_length_m, 36.5 + rear_length_m + 1.0), side_y, exit_y)
+        rear = body_fraction * rear_length_m
+        front = body_fraction * front_length_m
+        first = (12.0 + rear, 25.5 - front, entry_y, side_y)
+        second = (36.5 + rear, 49.0 - front, side_y, exit_y)
         return _ramped_path(np.asarray(x_m, dtype=float), (first, second))
 
 
@@ -215,14 +218,15 @@ def sine_with_dwell_amplitudes(a_rad: float) -> list[float]:
 
 
 def run(plant: PlantParameters, controller: np.ndarray, manoeuvre: Manoeuvre,
-        driver: np.ndarray | None = None) -> SimulationResult:
+        driver: np.ndarray | None = None, body_fraction: float = 0.25) -> SimulationResult:
     """Simulate a manoeuvre on ``plant`` with ``controller``; x is shifted to the course frame."""
     if manoeuvre.steer_profile is None:
         course = LaneChangeCourse(plant.vehicle_width_m)
         path_x = np.arange(-200.0, 400.0, 0.5)
         overhang = 0.5 * (plant.vehicle_length_m - plant.wheelbase_m)
         path = (path_x - manoeuvre.start_x_m,
-                course.driver_path(path_x, plant.front_axle_to_cg_m + overhang, plant.rear_axle_to_cg_m + overhang))
+                course.driver_path(path_x, plant.front_axle_to_cg_m + overhang, plant.rear_axle_to_cg_m + overhang,
+                                   body_fraction=body_fraction))
         result = simulate(plant, controller, manoeuvre.speed_mps, manoeuvre.duration_s,
                           road_friction=manoeuvre.road_friction, path=path,
                           driver=driver if driver is not None else DEFAULT_DRIVER)
@@ -241,5 +245,5 @@ def run(plant: PlantParameters, controller: np.ndarray, manoeuvre: Manoeuvre,
 # understeer compensation [rad/(m/s^2)] (a driver who knows the car: about its nominal gradient).
 # Preview 0.5 s, lag 0.05 s, 1000 deg/s: an alert test driver (MacAdam 1981, "Application of an
 # optimal preview control for simulation of closed-loop automobile driving", preview 0.5-1 s);
-# chosen so that the unloaded car without ESP passes the course at 50 km/h, not tuned to ESP results.
+# with it the unloaded car without ESP passes the course up to 48 km/h; not tuned to ESP results.
 DEFAULT_DRIVER = np.array([0.5, 0.05, math.radians(1000.0), 5.0, 0.004])

@@ -13,6 +13,7 @@ from pipelines.esp.simulation import SimulationResult
 
 SPIN_SIDESLIP_RAD = math.radians(10.0)  # beyond ~10 deg of body sideslip a driver cannot recover (van Zanten 2000)
 EXIT_HEADING_RAD = math.radians(15.0)  # heading at the end of the open-loop DLC: still going straight on
+ROAD_LANE_HALF_WIDTH_M = 1.75  # back in its own 3.5 m road lane (the usual motorway lane width) after the DLC
 
 
 @dataclass(frozen=True)
@@ -100,8 +101,8 @@ def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeu
     side_lane_entry = course.side_lane_centre_m - 0.5 * course.side_width_m + 0.5 * plant.vehicle_width_m
     first_half = x <= 45.0
     reached = float(np.max(y[first_half])) if first_half.any() else float(np.max(y))
-    exit_centre = course.exit_lane_centre_m
-    exit_tolerance = 0.5 * (course.exit_width_m - plant.vehicle_width_m) + 1.0
+    exit_centre = 0.0
+    exit_tolerance = ROAD_LANE_HALF_WIDTH_M
     if spun:
         verdict, reason = False, f"spun: sideslip {math.degrees(result.peak_sideslip_rad):.1f} deg > 10 deg"
     elif reached < side_lane_entry:
@@ -109,7 +110,7 @@ def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeu
                                   f"(vehicle fully in the ISO 3888-2 side lane)")
     elif abs(y[-1] - exit_centre) > exit_tolerance or abs(psi[-1]) > EXIT_HEADING_RAD:
         verdict, reason = False, (f"did not return: final y {y[-1]:.2f} m, heading {math.degrees(psi[-1]):.1f} deg "
-                                  f"(allowed {exit_centre:.2f} +/- {exit_tolerance:.2f} m, 15 deg)")
+                                  f"(allowed |y| <= {exit_tolerance:.2f} m, 15 deg)")
     else:
         verdict, reason = True, f"reached {reached:.2f} m and returned (final y {y[-1]:.2f} m)"
     return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=deviation, **common)

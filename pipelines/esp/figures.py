@@ -1,0 +1,100 @@
+"""Figures in the style of the paper's Fig. 5-8: the gain table over mass, yaw rate against its
+reference, and the trajectory against the cones.  Each returns a matplotlib Figure (Agg)."""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from pipelines.esp.cases import CaseResult
+from pipelines.esp.manoeuvres import LaneChangeCourse
+from pipelines.esp.table import GainTable
+
+
+def gain_table_figure(table: GainTable) -> Figure:
+    """Fig. 5 style: v_ch and the PID gains over mass."""
+    masses = np.array([e.mass_kg for e in table.entries])
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharex=True)
+    panels = ((axes[0, 0], "characteristic_speed_mps", "v_ch [m/s]"), (axes[0, 1], "kp", "K_p [N m s/rad]"),
+              (axes[1, 0], "ki", "K_i [N m/rad]"), (axes[1, 1], "kd", "K_d [N m s^2/rad]"))
+    for ax, name, label in panels:
+        ax.plot(masses, [getattr(e, name) for e in table.entries], "o-")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("vehicle mass [kg]")
+    fig.suptitle(f"Gain table by trajectory optimisation: {table.vehicle}")
+    fig.tight_layout()
+    return fig
+
+
+def yaw_rate_figure(case: CaseResult) -> Figure:
+    """Fig. 6-8 style: yaw rate and reference over time, steering and brake torques below."""
+    sim = case.simulation
+    t = sim.column("time")
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    axes[0].plot(t, sim.column("yaw_rate"), label="yaw rate")
+    axes[0].plot(t, sim.column("yaw_rate_reference"), "--", label="reference (ESP)")
+    axes[0].set_ylabel("yaw rate [rad/s]")
+    axes[0].legend(loc="upper right")
+    axes[1].plot(t, np.degrees(sim.column("steering_wheel_angle")), label="steering wheel")
+    axes[1].plot(t, np.degrees(sim.column("sideslip")) * 10, label="sideslip x 10")
+    axes[1].set_ylabel("[deg]")
+    axes[1].legend(loc="upper right")
+    for name in ("brake_fl", "brake_fr", "brake_rl", "brake_rr"):
+        axes[2].plot(t, sim.column(name), label=name[-2:].upper())
+    axes[2].set_ylabel("brake torque [N m]")
+    axes[2].set_xlabel("time [s]")
+    axes[2].legend(loc="upper right", ncol=4)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    verdict = "pass" if case.metrics.passed else "FAIL"
+    fig.suptitle(f"{case.spec.maneuver}: {case.spec.label} — {verdict}", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def trajectory_figure(cases: list[CaseResult], title: str = "") -> Figure:
+    """Trajectories of the CG against the ISO 3888-2 lanes and cones (the paper's Fig. 7-8 paths)."""
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    if cases:
+        course = LaneChangeCourse(cases[0].plant.vehicle_width_m)
+        cones = course.cones()
+        ax.plot(cones[:, 0], cones[:, 1], "^", color="orange", markersize=5, label="cones (ISO 3888-2)")
+    for case in cases:
+        sim = case.simulation
+        style = "-" if case.metrics.passed else ":"
+        ax.plot(sim.column("x"), sim.column("y"), style, label=f"{case.spec.label} ({'pass' if case.metrics.passed else 'fail'})")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_xlim(-20, 140)
+    ax.set_ylim(-8, 12)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def sine_with_dwell_figure(case: CaseResult) -> Figure:
+    """Yaw-rate ratios per amplitude against the FMVSS 126 limits."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    amplitude_a = case.extras.get("amplitude_a_rad", float("nan"))
+    factors = [m.amplitude_rad / amplitude_a for m in case.amplitude_metrics]
+    ax.plot(factors, [100 * m.yaw_rate_ratio_1s for m in case.amplitude_metrics], "o-", label="COS + 1.0 s")
+    ax.plot(factors, [100 * m.yaw_rate_ratio_175s for m in case.amplitude_metrics], "s-", label="COS + 1.75 s")
+    ax.axhline(35, color="C0", ls="--", lw=0.8)
+    ax.axhline(20, color="C1", ls="--", lw=0.8)
+    ax.set_xlabel("steering amplitude [A]")
+    ax.set_ylabel("yaw rate / first peak [%]")
+    ax.set_title(f"sine with dwell: {case.spec.label} (A = {math.degrees(amplitude_a):.1f} deg)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return fig

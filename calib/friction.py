@@ -25,7 +25,7 @@ directions, or from the accelerometer minus the wheel-speed derivative when one 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -179,27 +179,31 @@ def _interval_forces(block: CoastdownIntervals, rotating_mass_factor: float, gra
 
 def fit_road_load_segments(intervals: Sequence[CoastdownIntervals], reference_mass_kg: float,
                            rotating_mass_factor: float = DEFAULT_ROTATING_MASS_FACTOR,
-                           grade_shape: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Joint least squares (SAE J2263 form) with one A per segment and common B, C.
+                           grade_shape: bool = True) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]:
+    """Joint least squares (SAE J2263 form) with A and B per segment and a common C.
 
-    Interval i of segment s:  -m_eff dv / T = (m_s/m_ref)(A_s + B mean v) + C mean v^2 (+ grade shape),
-    m_eff = (1 + rotating_mass_factor) m_s [kg].  A segment's own A_s takes its mean grade force
-    (and wind's constant part), which averaging the segments of both directions cancels.
+    Interval i of segment s:  -m_eff dv / T = (m_s/m_ref)(A_s + B_s mean v) + C mean v^2 (+ grade shape),
+    m_eff = (1 + rotating_mass_factor) m_s [kg].  A constant grade shifts A_s by m g sin(grade); a
+    constant head wind w turns C v^2 into C v^2 + 2 C w v + C w^2, i.e. shifts A_s and B_s; both
+    change sign with the direction, so the run-pair means of A_s and B_s cancel them, and C, common
+    to all runs, is free of them.  Intervals are weighted by their speed drop, which gives each
+    speed the same weight (SAE J1263's speed bins) instead of favouring the slow end, where a
+    coast-down spends most of its time.
 
     Returns:
-        (A_s per segment [N], [B, C], covariance of [A_1..A_n, B, C], residuals [N]).
+        (A_s [N], B_s [N/(m/s)], C [N/(m/s)^2], covariance of [A_1..A_n, B_1..B_n, C], residuals [N]).
     """
     n = len(intervals)
     rows, targets, weights = [], [], []
     for index, block in enumerate(intervals):
         scale = block.mass_kg / reference_mass_kg
-        design = np.zeros((block.duration_s.size, n + 2))
+        design = np.zeros((block.duration_s.size, 2 * n + 1))
         design[:, index] = scale
-        design[:, n] = scale * block.mean_speed_mps
-        design[:, n + 1] = block.mean_speed_sq_m2ps2
+        design[:, n + index] = scale * block.mean_speed_mps
+        design[:, 2 * n] = block.mean_speed_sq_m2ps2
         rows.append(design)
         targets.append(_interval_forces(block, rotating_mass_factor, grade_shape))
-        weights.append(block.duration_s)
+        weights.append(np.abs(block.speed_change_mps))
     design = np.concatenate(rows)
     target = np.concatenate(targets)
     weight = np.concatenate(weights)
@@ -210,7 +214,7 @@ def fit_road_load_segments(intervals: Sequence[CoastdownIntervals], reference_ma
     dof = max(design.shape[0] - design.shape[1], 1)
     sigma2 = float(np.sum((residual * sqrt_w) ** 2)) / dof
     covariance = sigma2 * np.linalg.pinv(weighted.T @ weighted)
-    return coefficients[:n], coefficients[n:], covariance, residual
+    return coefficients[:n], coefficients[n:2 * n], float(coefficients[2 * n]), covariance, residual
 
 
 @dataclass(frozen=True)
@@ -221,12 +225,14 @@ class CoastdownResult:
         fit: the road load averaged over directions, with covariance.
         per_direction: one fit per direction of travel (empty when directions are unknown).
         segment_a_N: A_s of each coast-down segment [N] (grade and wind make them differ).
+        segment_b_N_per_mps: B_s of each segment [N/(m/s)] (wind makes them differ).
         notes: lines for the user.
     """
 
     fit: RoadLoadFit
     per_direction: tuple[RoadLoadFit, ...]
     segment_a_N: tuple[float, ...] = ()
+    segment_b_N_per_mps: tuple[float, ...] = ()
     notes: tuple[str, ...] = ()
 
 
@@ -250,8 +256,8 @@ def fit_road_load(intervals: Sequence[CoastdownIntervals], sheet: VehicleDataShe
         raise CalibrationError(f"no coast-down segment found; need {MANOEUVRE_HELP['coastdown']}")
     notes: list[str] = []
     n = len(intervals)
-    segment_a, (b, c), covariance, residual = fit_road_load_segments(intervals, reference_mass_kg,
-                                                                     rotating_mass_factor, grade_shape)
+    segment_a, segment_b, c, covariance, residual = fit_road_load_segments(intervals, reference_mass_kg,
+                                                                           rotating_mass_factor, grade_shape)
     directions = np.array([block.direction for block in intervals])
     averaging = np.zeros(n)
     if np.any(directions == 1) and np.any(directions == -1) and np.all(directions != 0):
@@ -263,27 +269,31 @@ def fit_road_load(intervals: Sequence[CoastdownIntervals], sheet: VehicleDataShe
         how = f"{groups[0].size} + {groups[1].size} segments in opposite directions averaged"
     elif n >= 2:
         # Directions unknown (one run per log): consecutive segments are a run pair, as SAE J2263
-        # drives them; A is the mean of the pair means, its spread their scatter.
+        # drives them; A and B are the means of the pair means, their spread the pairs' scatter.
         pairs = [np.arange(k, k + 2) for k in range(0, n - 1, 2)]
         for pair in pairs:
             averaging[pair] = 0.5 / len(pairs)
         how = f"{n} segments of unknown direction taken as {len(pairs)} consecutive run pair(s)"
         if n % 2:
-            how += f" (the last, {intervals[-1].source}, unpaired and left out of A)"
+            how += f" (the last, {intervals[-1].source}, unpaired and left out of A and B)"
     else:
         averaging[:] = 1.0
         pairs = []
-        how = "one segment, no opposite run: the grade is not cancelled"
+        how = "one segment, no opposite run: grade and wind are not cancelled"
     a = float(averaging @ segment_a)
-    # Linear map from [A_1..A_n, B, C] to [A, B, C].
-    transform = np.zeros((3, n + 2))
+    b = float(averaging @ segment_b)
+    # Linear map from [A_1..A_n, B_1..B_n, C] to [A, B, C].
+    transform = np.zeros((3, 2 * n + 1))
     transform[0, :n] = averaging
-    transform[1, n] = transform[2, n + 1] = 1.0
+    transform[1, n:2 * n] = averaging
+    transform[2, 2 * n] = 1.0
     fit_covariance = transform @ covariance @ transform.T
-    pair_means = np.array([segment_a[pair].mean() for pair in pairs])
-    if pair_means.size >= 2:
-        between = float(np.var(pair_means, ddof=1)) / pair_means.size
-        fit_covariance[0, 0] = max(fit_covariance[0, 0], between)
+    pair_means = np.array([[segment_a[pair].mean(), segment_b[pair].mean()] for pair in pairs]).reshape(-1, 2)
+    if pair_means.shape[0] >= 2:
+        # Pair-to-pair scatter (SAE J2263's precision): grade and wind that do not cancel show here.
+        between = np.cov(pair_means.T, ddof=1) / pair_means.shape[0]
+        for k in (0, 1):
+            fit_covariance[k, k] = max(fit_covariance[k, k], between[k, k])
     elif np.all(directions == 0):
         notes.append("coast-down: fewer than two run pairs; A's uncertainty does not include pair-to-pair "
                      "variation of grade and wind")
@@ -293,15 +303,16 @@ def fit_road_load(intervals: Sequence[CoastdownIntervals], sheet: VehicleDataShe
     for index, block in enumerate(intervals):
         scale = block.mass_kg / reference_mass_kg
         force = _interval_forces(block, rotating_mass_factor, grade_shape)
-        # Shown at the reference mass with the segment's own A_s replaced by the average A.
+        # Shown at the reference mass with the segment's own A_s, B_s replaced by the averages.
         aero = c * block.mean_speed_sq_m2ps2
         speeds.append(block.mean_speed_mps)
-        forces.append((force - aero) / scale - (segment_a[index] - a) + aero)
+        forces.append((force - aero) / scale - (segment_a[index] - a) - (segment_b[index] - b) * block.mean_speed_mps
+                      + aero)
         masses.append(block.mass_kg * block.grade_acceleration_mps2)
     grade_all = np.concatenate(masses)
-    dof = max(residual.size - (n + 2), 1)
+    dof = max(residual.size - (2 * n + 1), 1)
     fit = RoadLoadFit(
-        coefficients=(a, float(b), float(c)), covariance=fit_covariance, reference_mass_kg=float(reference_mass_kg),
+        coefficients=(a, b, c), covariance=fit_covariance, reference_mass_kg=float(reference_mass_kg),
         n_segments=n, duration_s=float(sum(block.end_s - block.start_s for block in intervals)), direction=0,
         speed_mps=np.concatenate(speeds), force_N=np.concatenate(forces),
         residual_std_N=float(np.sqrt(residual @ residual / dof)),
@@ -310,18 +321,19 @@ def fit_road_load(intervals: Sequence[CoastdownIntervals], sheet: VehicleDataShe
     for d in (1, -1):
         members = [block for block in intervals if block.direction == d]
         if members and len(members) < n:
-            a_s, (b_d, c_d), cov_d, res_d = fit_road_load_segments(members, reference_mass_kg,
-                                                                   rotating_mass_factor, grade_shape)
+            a_s, b_s, c_d, cov_d, res_d = fit_road_load_segments(members, reference_mass_kg,
+                                                                 rotating_mass_factor, grade_shape)
             k = len(members)
-            t = np.zeros((3, k + 2))
-            t[0, :k] = 1.0 / k
-            t[1, k] = t[2, k + 1] = 1.0
+            t = np.zeros((3, 2 * k + 1))
+            t[0, :k] = t[1, k:2 * k] = 1.0 / k
+            t[2, 2 * k] = 1.0
             per_direction.append(RoadLoadFit(
-                (float(np.mean(a_s)), float(b_d), float(c_d)), t @ cov_d @ t.T, float(reference_mass_kg), k,
+                (float(np.mean(a_s)), float(np.mean(b_s)), float(c_d)), t @ cov_d @ t.T, float(reference_mass_kg), k,
                 float(sum(m.end_s - m.start_s for m in members)), d, np.array([]), np.array([]),
-                float(np.sqrt(res_d @ res_d / max(res_d.size - k - 2, 1)))))
+                float(np.sqrt(res_d @ res_d / max(res_d.size - 2 * k - 1, 1)))))
     validate_road_load(fit, sheet, aero_tolerance_factor)
-    return CoastdownResult(fit, tuple(per_direction), tuple(float(x) for x in segment_a), tuple(notes))
+    return CoastdownResult(fit, tuple(per_direction), tuple(float(x) for x in segment_a),
+                           tuple(float(x) for x in segment_b), tuple(notes))
 
 
 def validate_road_load(fit: RoadLoadFit, sheet: VehicleDataSheet, aero_tolerance_factor: float = 2.0) -> None:
@@ -361,14 +373,15 @@ def converter_torque_ratio(frame: pd.DataFrame, sheet: VehicleDataSheet) -> np.n
 
 
 def wheel_drive_force(frame: pd.DataFrame, sheet: VehicleDataSheet, gear: np.ndarray | int,
-                      torque_lag_s: float = 0.0) -> np.ndarray:
+                      torque_lag_s: float = 0.0, torque_gain: float = 1.0) -> np.ndarray:
     """T_Eout R_TC i_TM i_FD / r_eff [N] per sample (right-hand side of eq. 6 of the paper).
 
     ``engine_torque`` (T_Ein) stands for T_Eout: at steady engine speed they are equal (eq. 1);
     in eq. 7 the engine's own inertia then belongs to the fitted equivalent inertia.
     ``torque_lag_s`` [s]: delay of the torque signal, compensated by reading it that much later.
+    ``torque_gain`` [1]: logged / true torque, divided out (see :func:`estimate_torque_gain`).
     """
-    torque = frame["engine_torque"].to_numpy(dtype=float)
+    torque = frame["engine_torque"].to_numpy(dtype=float) / torque_gain
     if torque_lag_s:
         time = np.asarray(frame.index, dtype=float)
         torque = np.interp(time + torque_lag_s, time, torque, right=np.nan)
@@ -378,6 +391,87 @@ def wheel_drive_force(frame: pd.DataFrame, sheet: VehicleDataSheet, gear: np.nda
     gear_ratio = np.where(valid, ratios[np.clip(gears, 0, len(sheet.gear_ratios))], np.nan)
     return torque * converter_torque_ratio(frame, sheet) * gear_ratio * sheet.final_drive_ratio \
         / sheet.tire_effective_radius_m
+
+
+@dataclass(frozen=True)
+class TorqueGainEstimate:
+    """Logged engine torque over the converter's pump torque: the torque signal's gain error.
+
+    Attributes:
+        gain: g in T_logged = g (T_pump + c0 + c1 omega_E) [1] (1.0 when not estimated).
+        std: its standard error [1]. n_points: steady open-converter points used.
+        offset_Nm: g c0 [N*m] (oil pump and accessories at the crankshaft).
+        applied: whether the calibration divided the logged torque by ``gain``.
+        reason: why it was or was not applied.
+    """
+
+    gain: float
+    std: float
+    n_points: int
+    offset_Nm: float
+    applied: bool
+    reason: str
+
+
+def pump_torque(engine_speed_rad_s: np.ndarray | float, turbine_speed_rad_s: np.ndarray | float,
+                sheet: VehicleDataSheet) -> np.ndarray:
+    """Torque the open converter's pump absorbs, T_pump = (omega_E / K(SR))^2 [N*m].
+
+    K(SR) is the capacity factor of the data sheet's converter curve, SR = omega_T / omega_E; in
+    steady state T_Ein = T_pump plus the engine-driven oil pump: an independent torque reference.
+    """
+    engine = np.asarray(engine_speed_rad_s, dtype=float)
+    speed_ratio = np.asarray(turbine_speed_rad_s, dtype=float) / engine
+    return (engine / sheet.capacity_factor(speed_ratio)) ** 2
+
+
+def estimate_torque_gain(points: Sequence[tuple[float, float, float, float]], sheet: VehicleDataSheet,
+                         max_speed_ratio: float = 0.97, max_std: float = 0.01, min_points: int = 5) -> TorqueGainEstimate:
+    """Gain of the logged engine torque from steady open-converter points (converter K-factor reference).
+
+    Each point is (mean logged torque [N*m], mean engine speed [rad/s], mean turbine speed [rad/s],
+    duration [s]) of a steady cruise with the lock-up clutch open.  Least squares of
+    T_logged = g T_pump + c0 + c1 omega_E with T_pump = (omega_E / K(SR))^2 from the data sheet;
+    points above ``max_speed_ratio`` are left out because K rises steeply towards SR = 1, so a
+    small speed error there is a large torque error.  The gain is applied only when its standard
+    error is below ``max_std`` and at least ``min_points`` points support it.
+    """
+    data = np.array([p for p in points if np.all(np.isfinite(p))], dtype=float).reshape(-1, 4)
+    if data.size:
+        data = data[(data[:, 2] / data[:, 1] <= max_speed_ratio) & (data[:, 1] > 0)]
+    n = data.shape[0]
+    if n < min_points:
+        return TorqueGainEstimate(1.0, float("nan"), n, float("nan"), False,
+                                  f"{n} steady open-converter point(s) with SR <= {max_speed_ratio} "
+                                  f"(need {min_points}): torque gain not estimated, logged torque taken as true")
+    pump = pump_torque(data[:, 1], data[:, 2], sheet)
+    design = np.stack([pump, np.ones(n), data[:, 1]], axis=1)
+    if n < 6 or np.ptp(data[:, 1]) < 20.0:
+        design = design[:, :2]  # too little spread in engine speed for the oil pump's speed term
+    weight = np.sqrt(data[:, 3] / data[:, 3].mean())
+    coefficients, *_ = np.linalg.lstsq(design * weight[:, None], data[:, 0] * weight, rcond=None)
+    residual = (data[:, 0] - design @ coefficients) * weight
+    dof = max(n - design.shape[1], 1)
+    covariance = float(residual @ residual) / dof * np.linalg.pinv((design * weight[:, None]).T @ (design * weight[:, None]))
+    gain, std = float(coefficients[0]), float(np.sqrt(covariance[0, 0]))
+    if not (std <= max_std and 0.8 <= gain <= 1.2):
+        return TorqueGainEstimate(gain, std, n, float(coefficients[1]), False,
+                                  f"torque gain {gain:.3f} +- {std:.3f} from {n} points not trusted "
+                                  f"(std above {max_std} or outside 0.8-1.2): not applied")
+    return TorqueGainEstimate(gain, std, n, float(coefficients[1]), True,
+                              f"torque gain {gain:.4f} +- {std:.4f} from {n} open-converter points "
+                              "(data-sheet K-factor reference): divided out")
+
+
+def open_converter_point(frame: pd.DataFrame, segment: Segment) -> tuple[float, float, float, float]:
+    """(mean logged torque [N*m], mean engine speed, mean turbine speed [rad/s], duration [s]) of a segment."""
+    time = np.asarray(frame.index, dtype=float)
+    inside = (time >= segment.start_s) & (time <= segment.end_s)
+    if segment.lockup_engaged or "turbine_speed" not in frame.columns:
+        return (np.nan, np.nan, np.nan, np.nan)
+    return (float(np.nanmean(frame["engine_torque"].to_numpy(dtype=float)[inside])),
+            float(np.nanmean(frame["engine_speed"].to_numpy(dtype=float)[inside])),
+            float(np.nanmean(frame["turbine_speed"].to_numpy(dtype=float)[inside])), segment.duration_s)
 
 
 @dataclass(frozen=True)
@@ -405,14 +499,15 @@ class CruiseMeasurement:
 
 
 def measure_cruise(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, road_load: RoadLoad,
-                   mass_kg: float, criteria: SegmentCriteria | None = None) -> CruiseMeasurement:
+                   mass_kg: float, criteria: SegmentCriteria | None = None,
+                   torque_gain: float = 1.0) -> CruiseMeasurement:
     """Eq. 6 of the paper over one steady cruise: R_total and friction loss = R_total - F_RL(v, m) - m dv/dt."""
     criteria = criteria or SegmentCriteria()
     time = np.asarray(frame.index, dtype=float)
     dt = sample_interval(frame)
     inside = (time >= segment.start_s) & (time <= segment.end_s)
     speed, derivative = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
-    drive = wheel_drive_force(frame, sheet, segment.gear)[inside]
+    drive = wheel_drive_force(frame, sheet, segment.gear, torque_gain=torque_gain)[inside]
     v = speed[inside]
     ok = np.isfinite(drive) & np.isfinite(v)
     if ok.sum() < 10:
@@ -454,14 +549,16 @@ class GearFrictionDetail:
 
 
 def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadLoadFit | None = None,
-                      speed_tolerance_mps: float = 1.5) -> tuple[list[GearFriction], list[GearFrictionDetail]]:
+                      speed_tolerance_mps: float = 1.0, torque_gain_std: float = 0.0,
+                      ) -> tuple[list[GearFriction], list[GearFrictionDetail]]:
     """Friction loss per gear and speed from cruise measurements (eq. 6 minus road load).
 
     Cruises within ``speed_tolerance_mps`` [m/s] of each other form one speed point.  In a point
     with both directions, the per-direction means are averaged (the grade cancels); otherwise the
     accelerometer's grade force is subtracted and its size added to the uncertainty.  The standard
     error combines the scatter between segments (or, for one segment, its own noise) with the road
-    load's standard error at that speed and mass.
+    load's standard error at that speed and mass and the torque gain's (``torque_gain_std`` [1])
+    share of R_total.
     """
     gears: list[GearFriction] = []
     details: list[GearFrictionDetail] = []
@@ -472,29 +569,39 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
         for group in _speed_groups(speeds, speed_tolerance_mps):
             members = [in_gear[i] for i in group]
             by_direction = {d: [m for m in members if m.segment.direction == d] for d in (1, -1)}
+            values = np.array([m.friction_N for m in members])
+            noise = float(np.sqrt(np.mean([m.std_N ** 2 for m in members]) / len(members)))
+            grade_var = 0.0
             if by_direction[1] and by_direction[-1]:
                 means = [np.mean([m.friction_N for m in by_direction[d]]) for d in (1, -1)]
                 force = float(np.mean(means))
                 handling = "directions averaged"
-                grade_var = 0.0
+                scatter = noise
+            elif len(members) >= 2:
+                # Unknown directions: consecutive cruises are taken as a run pair in opposite
+                # directions, as for coast-downs; their mean cancels grade and wind.
+                pair_means = np.array([values[k:k + 2].mean() for k in range(0, len(members) - 1, 2)])
+                force = float(pair_means.mean())
+                handling = f"{pair_means.size} run pair(s) averaged"
+                scatter = float(np.std(pair_means, ddof=1) / np.sqrt(pair_means.size)) if pair_means.size >= 2 \
+                    else noise
+                scatter = max(scatter, noise)
             else:
-                corrections = [m.grade_force_N if np.isfinite(m.grade_force_N) else 0.0 for m in members]
-                force = float(np.mean([m.friction_N - g for m, g in zip(members, corrections, strict=True)]))
-                handling = "accelerometer grade correction" if any(corrections) else "no grade correction"
-                grade_var = float(np.mean(corrections)) ** 2
-            values = np.array([m.friction_N for m in members])
-            if len(members) >= 3:
-                scatter = float(np.std(values, ddof=1) / np.sqrt(len(members)))
-            else:
-                scatter = float(np.sqrt(np.mean([m.std_N ** 2 for m in members]) / len(members)))
-                if len(members) == 2:
-                    scatter = max(scatter, float(abs(values[0] - values[1]) / 2))
+                # One cruise: subtract the accelerometer's grade (its bias included) and count all of
+                # it as uncertainty, since bias and grade cannot be told apart in one run.
+                correction = members[0].grade_force_N if np.isfinite(members[0].grade_force_N) else 0.0
+                force = float(values[0] - correction)
+                handling = "one run: accelerometer grade correction" if correction else "one run: no grade correction"
+                grade_var = correction ** 2
+                scatter = noise
             speed = float(np.mean([m.speed_mps for m in members]))
             mass = float(np.mean([m.mass_kg for m in members]))
             road_var = 0.0
             if road_fit is not None:
                 road_var = float(road_fit.force_std(speed)) ** 2 * max(1.0, mass / road_fit.reference_mass_kg) ** 2
-            std = float(np.sqrt(scatter ** 2 + road_var + grade_var))
+            # The torque gain's uncertainty scales the whole eq. 6 force.
+            gain_var = (torque_gain_std * float(np.mean([m.total_resistance_N for m in members]))) ** 2
+            std = float(np.sqrt(scatter ** 2 + road_var + grade_var + gain_var))
             points.append((speed, force, std, len(members), sum(m.segment.duration_s for m in members)))
             details.append(GearFrictionDetail(gear, speed, force, std, len(members), handling))
         gears.append(GearFriction(
@@ -530,14 +637,14 @@ class FrictionResult:
     used: tuple[Segment, ...]
     rejected: tuple = ()
     notes: tuple[str, ...] = ()
-    extra: dict = field(default_factory=dict)
+    torque_gain: TorqueGainEstimate | None = None
 
 
 def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, reference_mass_kg: float | None = None,
                        criteria: SegmentCriteria | None = None,
                        rotating_mass_factor: float = DEFAULT_ROTATING_MASS_FACTOR,
                        sources: Sequence[SourceFile] = (), gears: Sequence[int] | None = None,
-                       min_cruises_per_gear: int = 1) -> FrictionResult:
+                       min_cruises_per_gear: int = 1, torque_gain: float | None = None) -> FrictionResult:
     """Road load (SAE J2263) from the coast-downs, then friction loss per gear (eq. 6) from the cruises.
 
     Args:
@@ -546,6 +653,8 @@ def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, refere
             (default: the coast-downs' mean test mass).
         gears: gears that must be calibrated (error naming the missing ones); default: whatever
             the cruises cover.
+        torque_gain: logged / true engine torque [1]; None estimates it from the open-converter
+            cruises (:func:`estimate_torque_gain`) and divides it out when it is well determined.
     """
     from calib.segments import find_coastdowns, find_cruises
 
@@ -573,21 +682,31 @@ def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, refere
     road = coast.fit.road_load()
     road = RoadLoad(**{**road.__dict__, "ab_cov": float(coast.fit.covariance[0, 1]),
                        "ac_cov": float(coast.fit.covariance[0, 2]), "bc_cov": float(coast.fit.covariance[1, 2])})
+    if torque_gain is None:
+        gain = estimate_torque_gain([open_converter_point(log.frame, segment) for log, segment in cruise_segments],
+                                    sheet)
+    else:
+        gain = TorqueGainEstimate(float(torque_gain), 0.0, 0, float("nan"), True, f"torque gain {torque_gain} given")
+    notes.append(gain.reason)
+    applied_gain = gain.gain if gain.applied else 1.0
     measurements = []
     for log, segment in cruise_segments:
-        measurements.append(measure_cruise(log.frame, segment, sheet, road, log.mass_kg, criteria))
+        measurements.append(measure_cruise(log.frame, segment, sheet, road, log.mass_kg, criteria, applied_gain))
         used.append(segment)
     if not measurements:
         raise CalibrationError(f"no steady cruise in a fixed gear found in {len(logs)} log(s); need "
                                f"{MANOEUVRE_HELP['cruise']}")
-    gear_frictions, details = friction_per_gear(measurements, coast.fit)
+    gear_frictions, details = friction_per_gear(measurements, coast.fit,
+                                                torque_gain_std=gain.std if gain.applied else 0.0)
     calibrated = {g.gear for g in gear_frictions if g.n_segments >= min_cruises_per_gear}
     if gears is not None and (missing := sorted(set(gears) - calibrated)):
         raise CalibrationError(f"no steady cruise found in gear(s) {missing} (found {sorted(calibrated)}); need "
                                f"{MANOEUVRE_HELP['cruise']}")
-    calibration = FrictionCalibration(road_load=road, gears=tuple(gear_frictions), sources=tuple(sources))
+    calibration = FrictionCalibration(road_load=road, gears=tuple(gear_frictions), sources=tuple(sources),
+                                      engine_torque_gain=applied_gain,
+                                      engine_torque_gain_std=gain.std if gain.applied else float("nan"))
     return FrictionResult(calibration, coast, tuple(intervals), tuple(measurements), tuple(details),
-                          tuple(used), tuple(rejected), tuple(notes))
+                          tuple(used), tuple(rejected), tuple(notes), gain)
 
 
 def friction_json(calibration: FrictionCalibration) -> dict:

@@ -172,7 +172,7 @@ def inertia_torque(drive_force_N: np.ndarray, total_resistance_N: np.ndarray, ma
 
 
 def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
-                   mass_kg: float, torque_lag_s: float = 0.0, use_accelerometer: bool = True,
+                   mass_kg: float, torque_lag_s: float = 0.0, use_accelerometer: bool = False,
                    criteria: SegmentCriteria | None = None) -> InertiaWindow:
     """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window."""
     criteria = criteria or SegmentCriteria()
@@ -180,7 +180,7 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     dt = sample_interval(frame)
     inside = (time >= segment.start_s) & (time <= segment.end_s)
     speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
-    drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s)
+    drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s, friction.engine_torque_gain)
     resistance = friction.total_resistance(segment.gear, np.nan_to_num(speed), mass_kg)
     mass_acceleration = acceleration
     if use_accelerometer and "longitudinal_acceleration" in frame.columns:
@@ -286,7 +286,7 @@ class InertiaResult:
 def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, friction: FrictionCalibration,
                       mass_kg: float | None = None, criteria: SegmentCriteria | None = None,
                       gears: Sequence[int] | None = None, torque_lag_s: float | None = None,
-                      use_accelerometer: bool = True, sources: Sequence[SourceFile] = (),
+                      use_accelerometer: bool = False, sources: Sequence[SourceFile] = (),
                       min_windows: int = 3) -> InertiaResult:
     """Lag estimate, constant-acceleration windows and the eq. 7 regression per gear.
 

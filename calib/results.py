@@ -98,6 +98,10 @@ class FrictionCalibration:
     road_load: RoadLoad
     gears: tuple[GearFriction, ...]
     sources: tuple[SourceFile, ...] = field(default_factory=tuple)
+    # Added by calib: the logged engine torque / true torque the calibration found (from the
+    # converter's capacity factor) and divided out; readers of the logged torque divide by it too.
+    engine_torque_gain: float = 1.0
+    engine_torque_gain_std: float = float("nan")
 
     def gear_friction(self, gear: int) -> GearFriction:
         for entry in self.gears:
@@ -117,6 +121,8 @@ class FrictionCalibration:
     def to_dict(self) -> dict[str, Any]:
         return {
             "road_load": _dataclass_dict(self.road_load),
+            "engine_torque_gain": self.engine_torque_gain,
+            "engine_torque_gain_std": self.engine_torque_gain_std,
             "gear": [_dataclass_dict(entry) for entry in self.gears],
             "source": [_dataclass_dict(source) for source in self.sources],
         }
@@ -137,9 +143,12 @@ class FrictionCalibration:
                 for g in data.get("gear", [])
             )
             sources = tuple(SourceFile(**_known(SourceFile, s)) for s in data.get("source", []))
+            gain = float(data.get("engine_torque_gain", 1.0))
+            gain_std = float(data.get("engine_torque_gain_std", float("nan")))
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{source}: not a friction calibration ({exc})") from None
-        return cls(road_load=road_load, gears=gears, sources=sources)
+        return cls(road_load=road_load, gears=gears, sources=sources, engine_torque_gain=gain,
+                   engine_torque_gain_std=gain_std)
 
 
 @dataclass(frozen=True)

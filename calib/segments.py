@@ -107,6 +107,9 @@ class SegmentCriteria:
         accel_min_duration_s: shortest window [s]. accel_trim_s: time dropped after the gear, lock-up
             or shift state settles, because shifts leave transients [s].
         accel_min_speed_mps: slowest speed in a window (creeping is dominated by the converter) [m/s].
+        accel_max_engine_accel_std_rad_s2: standard deviation of the engine's angular acceleration
+            allowed in a window (or 20 % of its mean) [rad/s^2]: while the converter slip settles
+            after a throttle step, the engine's own inertia takes torque that is not J_eq a_x.
     """
 
     derivative_window_s: float = 1.0
@@ -120,13 +123,14 @@ class SegmentCriteria:
     cruise_max_abs_acceleration_mps2: float = 0.03
     cruise_max_torque_std_nm: float = 4.0
     cruise_max_torque_rel_std: float = 0.05
-    cruise_min_speed_mps: float = 3.0
+    cruise_min_speed_mps: float = 2.0
     accel_min_mps2: float = 0.15
     accel_max_std_mps2: float = 0.08
     accel_max_rel_std: float = 0.15
-    accel_min_duration_s: float = 1.0
+    accel_min_duration_s: float = 1.5
     accel_trim_s: float = 0.5
     accel_min_speed_mps: float = 2.0
+    accel_max_engine_accel_std_rad_s2: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -405,6 +409,8 @@ def find_cruises(frame: pd.DataFrame, sheet: VehicleDataSheet, source: str = "lo
         found = runs(steady)
         for a, b in found:
             a0, b0 = start + max(a - half, 0), start + min(b + half, stop - start)
+            if time[b0 - 1] - time[a0] < criteria.cruise_min_duration_s:
+                continue
             used.append(Segment("cruise", source, float(time[a0]), float(time[b0 - 1]), gear, bool(lockup),
                                 _segment_direction(direction, a0, b0), float(np.nanmean(speed[a0:b0]))))
         if not found and time[stop - 1] - time[start] >= 2 * criteria.cruise_min_duration_s:
@@ -433,6 +439,8 @@ def find_constant_accelerations(frame: pd.DataFrame, sheet: VehicleDataSheet, so
     interval = sample_interval(frame)
     speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), interval, criteria.derivative_window_s)
     direction = travel_direction(frame)
+    _, engine_accel = smooth_derivative(frame["engine_speed"].to_numpy(dtype=float), interval,
+                                        criteria.derivative_window_s)
     trim = round(criteria.accel_trim_s / interval)
     window = max(3, round(criteria.accel_min_duration_s / interval))
     # As for cruises: widen by half a window less the derivative filter's half width.
@@ -450,17 +458,24 @@ def find_constant_accelerations(frame: pd.DataFrame, sheet: VehicleDataSheet, so
         std = _rolling(acceleration[piece], window, "std")
         limit = np.maximum(criteria.accel_max_std_mps2, criteria.accel_max_rel_std * np.abs(mean))
         accelerating = mean >= criteria.accel_min_mps2
-        steady = accelerating & (std <= limit) & (_rolling(speed[piece], window, "mean") >= criteria.accel_min_speed_mps)
+        engine_mean = _rolling(engine_accel[piece], window, "mean")
+        engine_steady = _rolling(engine_accel[piece], window, "std") <= np.maximum(
+            criteria.accel_max_engine_accel_std_rad_s2, 0.2 * np.abs(engine_mean))
+        steady = accelerating & (std <= limit) & engine_steady & \
+            (_rolling(speed[piece], window, "mean") >= criteria.accel_min_speed_mps)
         found = runs(steady)
         for a, b in found:
             a0, b0 = start_trim + max(a - half, 0), start_trim + min(b + half, stop - start_trim)
+            if time[b0 - 1] - time[a0] < criteria.accel_min_duration_s:
+                continue  # a steady instant between transients is no window
             used.append(Segment("constant_accel", source, float(time[a0]), float(time[b0 - 1]), gear, bool(lockup),
                                 _segment_direction(direction, a0, b0), float(np.nanmean(speed[a0:b0]))))
         if not found and np.any(accelerating):
             rejected.append(RejectedSegment("constant_accel", source, float(time[start]), float(time[stop - 1]),
-                                            f"gear {gear}: accelerating but not steadily (std above "
+                                            f"gear {gear}: accelerating but not steadily (a_x std above "
                                             f"{criteria.accel_max_std_mps2} m/s^2 or "
-                                            f"{criteria.accel_max_rel_std:.0%}) for {criteria.accel_min_duration_s} s"))
+                                            f"{criteria.accel_max_rel_std:.0%}, or engine acceleration "
+                                            f"unsteady) for {criteria.accel_min_duration_s} s"))
     return used, rejected
 
 

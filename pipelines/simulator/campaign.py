@@ -1,0 +1,238 @@
+"""A test-drive campaign from one seed, as a test engineer would drive it.
+
+Calibration runs on a proving ground (grade up to 0.4 %, wind up to 3 m/s, each run driven in
+both directions so that grade and wind cancel in pairs):
+- coast-downs in neutral from ~115 to ~15 km/h (SAE J2263 style), three pairs;
+- steady cruise in each gear at three speeds (``truth.CRUISE_SPEEDS_KMH``), both directions;
+- constant-acceleration runs in gears 1-3 at the reference mass, three rates each.
+Mass-estimation drives on public roads (grade up to 3 %, wind up to 3 m/s, random per run):
+- launches from standstill with a step of throttle at extra loads 0/300/500 kg with 4/6/4 runs (the
+  paper's Table 2) and 150/700 kg with 3 each;
+- one mixed urban drive per load.
+
+Each log is seeded by ``SeedSequence([seed, index])`` (road, sensors and bus streams apart), and
+its start time is a fixed function of its index: regenerating a log from the seed gives the same
+bytes.  ``small=True`` is a short campaign for quick checks.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import manoeuvres
+from .bus import DBC_PATH, SIGNAL_MAP_PATH, BusParameters, build_messages
+from .manoeuvres import GradeProfile, Manoeuvre
+from .simulation import SimulationResult, simulate
+from .truth import CONSTANT_ACCEL_RATES_MPS2, CONSTANT_ACCEL_SPEEDS_KMH, CRUISE_SPEEDS_KMH
+from .vehicle import TrueVehicle, default_vehicle
+
+MANIFEST_COLUMNS = ("log", "manoeuvre", "extra_load_kg", "true_mass_kg", "truth", "seed")
+CAMPAIGN_START_TIME = 1780300800.0  # 2026-06-01T08:00:00Z [s since the epoch]: fixed, so files are reproducible
+LOG_SPACING_S = 900.0  # [s] start-time spacing between consecutive logs
+TABLE2_LAUNCHES = {0.0: 4, 300.0: 6, 500.0: 4}
+EXTRA_LAUNCHES = {150.0: 3, 700.0: 3}
+URBAN_LOADS = (0.0, 150.0, 300.0, 500.0, 700.0)
+PROVING_GROUND_MAX_GRADE = 0.004
+ROAD_MAX_GRADE = 0.03
+MAX_WIND_MPS = 3.0
+
+
+@dataclass(frozen=True)
+class LogPlan:
+    """One log of the campaign.
+
+    Attributes:
+        index: position in the campaign (seeds and start time derive from it).
+        stem: file name without suffix. kind: manoeuvre kind. extra_load_kg: [kg].
+        formats: file suffixes to write (the first is the manifest's). params: builder arguments.
+        road: ``("pair", pair_id)`` for the proving-ground pairs (same road and wind, both ways) or
+            ``("public", None)``.
+    """
+
+    index: int
+    stem: str
+    kind: str
+    extra_load_kg: float
+    formats: tuple[str, ...]
+    params: dict[str, Any] = field(default_factory=dict)
+    road: tuple[str, Any] = ("public", None)
+
+
+def plan_campaign(small: bool = False) -> list[LogPlan]:
+    """The list of logs of a campaign (independent of the seed)."""
+    plans: list[LogPlan] = []
+
+    def add(stem: str, kind: str, load: float, formats: tuple[str, ...], params: dict[str, Any],
+            road: tuple[str, Any] = ("public", None)) -> None:
+        plans.append(LogPlan(len(plans), stem, kind, load, formats, params, road))
+
+    pairs = 1 if small else 3
+    for pair in range(pairs):
+        for direction, label in ((1, "a"), (-1, "b")):
+            params = {"direction": direction, "start_speed_mps": (100.0 if small else 115.0) / 3.6,
+                      "end_speed_mps": (50.0 if small else 15.0) / 3.6}
+            add(f"coastdown_{pair + 1}{label}", "coastdown", 0.0, ("blf",), params, ("pair", f"coast{pair}"))
+    gears = (1, 3, 5) if small else tuple(CRUISE_SPEEDS_KMH)
+    for gear in gears:
+        speeds = CRUISE_SPEEDS_KMH[gear][::2] if small else CRUISE_SPEEDS_KMH[gear]
+        for speed in speeds:
+            for direction, label in ((1, "a"), (-1, "b")):
+                fmt = ("log",) if (gear, speed, label) == (3, 45.0, "a") else ("blf",)
+                add(f"cruise_g{gear}_{speed:.0f}kmh_{label}", "cruise", 0.0, fmt,
+                    {"gear": gear, "speed_mps": speed / 3.6, "direction": direction,
+                     "duration_s": 10.0 if small else 12.0}, ("pair", f"cruise{gear}_{speed:.0f}"))
+    for gear, (v0, v1) in CONSTANT_ACCEL_SPEEDS_KMH.items():
+        rates = CONSTANT_ACCEL_RATES_MPS2[gear][1:2] if small else CONSTANT_ACCEL_RATES_MPS2[gear]
+        for rate in rates:
+            add(f"constaccel_g{gear}_{rate:.2f}mps2".replace(".", "p"), "constant_accel", 0.0, ("blf",),
+                {"gear": gear, "acceleration_mps2": rate, "start_speed_mps": v0 / 3.6, "end_speed_mps": v1 / 3.6},
+                ("pair", f"accel{gear}_{rate}"))
+    launches = {0.0: 2, 300.0: 2, 500.0: 2} if small else {**TABLE2_LAUNCHES, **EXTRA_LAUNCHES}
+    for load in sorted(launches):
+        for run in range(launches[load]):
+            formats = ("blf", "mcap") if load in TABLE2_LAUNCHES else ("blf",)
+            add(f"launch_{load:.0f}kg_{run + 1}", "launch", load, formats, {})
+    for load in ((0.0, 500.0) if small else URBAN_LOADS):
+        add(f"urban_{load:.0f}kg", "urban", load, ("blf",), {"duration_s": 60.0 if small else 180.0})
+    return plans
+
+
+def _streams(seed: int, index: int) -> tuple[np.random.Generator, int, np.random.Generator]:
+    road, sensors, bus = np.random.SeedSequence([int(seed), int(index)]).spawn(3)
+    return (np.random.default_rng(road), int(sensors.generate_state(1)[0]), np.random.default_rng(bus))
+
+
+def _pair_road(seed: int, pair_id: str, kind: str) -> tuple[GradeProfile, float]:
+    """The proving-ground road and wind shared by both directions of a pair."""
+    digest = sum((i + 1) * ord(ch) for i, ch in enumerate(pair_id))
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1_000_003, digest]))
+    wind = float(rng.uniform(-MAX_WIND_MPS, MAX_WIND_MPS))
+    if kind == "coastdown":
+        return GradeProfile.random(rng, PROVING_GROUND_MAX_GRADE, length_m=3500.0, spacing_m=500.0), wind
+    return GradeProfile.constant(float(rng.uniform(-PROVING_GROUND_MAX_GRADE, PROVING_GROUND_MAX_GRADE))), wind
+
+
+def build_manoeuvre(plan: LogPlan, seed: int) -> Manoeuvre:
+    """The manoeuvre of one planned log (its road, wind and driver inputs from the seed)."""
+    rng, _, _ = _streams(seed, plan.index)
+    p = dict(plan.params)
+    if plan.road[0] == "pair":
+        grade, wind = _pair_road(seed, plan.road[1], plan.kind)
+    else:
+        grade = GradeProfile.random(rng, ROAD_MAX_GRADE, length_m=6000.0, spacing_m=300.0)
+        wind = float(rng.uniform(-MAX_WIND_MPS, MAX_WIND_MPS))
+    if plan.kind == "coastdown":
+        return manoeuvres.coastdown(grade=grade, head_wind_mps=wind, name=plan.stem, **p)
+    if plan.kind == "cruise":
+        return manoeuvres.cruise(grade=grade, head_wind_mps=wind, name=plan.stem, **p)
+    if plan.kind == "constant_accel":
+        return manoeuvres.constant_acceleration(grade=grade, head_wind_mps=wind, name=plan.stem, **p)
+    direction = int(rng.choice([-1, 1]))
+    if plan.kind == "launch":
+        throttle = float(rng.uniform(0.40, 0.52))
+        return manoeuvres.launch(throttle=throttle, duration_s=20.0, throttle_duration_s=11.0, grade=grade,
+                                 head_wind_mps=wind, direction=direction, name=plan.stem)
+    return manoeuvres.urban(rng, grade=grade, head_wind_mps=wind, direction=direction, name=plan.stem, **p)
+
+
+@dataclass(frozen=True, eq=False)
+class GeneratedLog:
+    """A simulated log ready to write: its frames, truth and manifest row."""
+
+    plan: LogPlan
+    result: SimulationResult
+    frames: Any
+    truth: dict[str, Any]
+    row: dict[str, Any]
+
+
+def log_path(plan: LogPlan, suffix: str | None = None) -> str:
+    return f"logs/{plan.stem}.{suffix or plan.formats[0]}"
+
+
+def generate_log(plan: LogPlan, seed: int, vehicle: TrueVehicle | None = None, dbc: Any = None,
+                 bus: BusParameters | None = None) -> GeneratedLog:
+    """Simulate one planned log and encode its CAN frames (nothing written)."""
+    from logtools import load_dbc
+    from logtools.encode import encode
+
+    vehicle = vehicle or default_vehicle()
+    dbc = dbc if dbc is not None else load_dbc(DBC_PATH)
+    manoeuvre = build_manoeuvre(plan, seed)
+    _, sensor_seed, bus_rng = _streams(seed, plan.index)
+    result = simulate(vehicle, manoeuvre, plan.extra_load_kg, seed=sensor_seed, log_name=log_path(plan))
+    frames = encode(build_messages(result, dbc, bus_rng, bus), dbc)
+    frames.start_time = CAMPAIGN_START_TIME + LOG_SPACING_S * plan.index
+    frames.source = ""
+    truth = dict(result.truth)
+    truth["seed"] = int(seed)
+    truth["copies"] = [log_path(plan, suffix) for suffix in plan.formats[1:]]
+    row = {"log": log_path(plan), "manoeuvre": plan.kind, "extra_load_kg": plan.extra_load_kg,
+           "true_mass_kg": vehicle.mass_kg(plan.extra_load_kg), "truth": f"truth/{plan.stem}.json", "seed": seed}
+    return GeneratedLog(plan, result, frames, truth, row)
+
+
+def manifest_text(rows: Iterable[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(MANIFEST_COLUMNS), lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({key: (f"{value:g}" if isinstance(value, float) else value) for key, value in row.items()})
+    return buffer.getvalue()
+
+
+def write_log_files(generated: GeneratedLog, out_dir: Path) -> list[Path]:
+    """Write the log (all its formats) and its truth sidecar under ``out_dir`` (through logtools)."""
+    from logtools import write_frames
+    from logtools.io import atomic_write_text
+
+    written = []
+    for suffix in generated.plan.formats:
+        written.append(write_frames(generated.frames, out_dir / log_path(generated.plan, suffix)))
+    written.append(atomic_write_text(out_dir / generated.row["truth"],
+                                     json.dumps(generated.truth, indent=1, sort_keys=True) + "\n"))
+    return written
+
+
+def write_campaign(out_dir: str | Path, seed: int, small: bool = False, force: bool = False,
+                   progress: bool = True, only: Iterable[str] | None = None) -> list[dict[str, Any]]:
+    """Write a campaign: logs/, truth/, manifest.csv (+ manifest_mcap.csv), vehicle.toml, vehicle.dbc,
+    signal_map.toml.  ``only`` restricts to some log stems (the manifest then lists only those)."""
+    from tqdm import tqdm
+
+    from logtools import load_dbc
+    from logtools.io import atomic_write_text, check_output_path, write_toml
+
+    out = Path(out_dir)
+    manifest = out / "manifest.csv"
+    check_output_path(manifest, force)
+    out.mkdir(parents=True, exist_ok=True)
+    vehicle = default_vehicle()
+    dbc = load_dbc(DBC_PATH)
+    plans = [plan for plan in plan_campaign(small) if only is None or plan.stem in set(only)]
+    rows: list[dict[str, Any]] = []
+    mcap_rows: list[dict[str, Any]] = []
+    for plan in tqdm(plans, desc="simulating", unit="log", disable=not progress):
+        generated = generate_log(plan, seed, vehicle, dbc)
+        write_log_files(generated, out)
+        rows.append(generated.row)
+        if "mcap" in plan.formats:
+            mcap_rows.append({**generated.row, "log": log_path(plan, "mcap")})
+    write_toml(out / "vehicle.toml", vehicle.data_sheet().to_dict(),
+               header="Data sheet of the simulated SUV: what the manufacturer publishes (no friction, inertia "
+                      "or true mass).\nLayout: calib.vehicle.VehicleDataSheet.to_dict; SI units.")
+    shutil.copyfile(DBC_PATH, out / "vehicle.dbc")
+    shutil.copyfile(SIGNAL_MAP_PATH, out / "signal_map.toml")
+    if mcap_rows:
+        atomic_write_text(out / "manifest_mcap.csv", manifest_text(mcap_rows))
+    atomic_write_text(manifest, manifest_text(rows))
+    return rows

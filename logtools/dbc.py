@@ -286,26 +286,68 @@ def load_dbc_string(text: str, source: str = "<string>", strict: bool = True) ->
                 database = cantools.database.load_string(repaired, "dbc", strict=False)
             except Exception as second:
                 raise _dbc_error(source, second) from second
-            named = re.search(r"in message (\w+)", message)
-            line = 0
-            if named:
-                bo_line = re.search(rf"^\s*BO_\s+\d+\s+{re.escape(named.group(1))}\s*:", repaired, re.MULTILINE)
-                line = repaired.count("\n", 0, bo_line.start()) + 1 if bo_line else 0
-            repair = DbcRepair(
-                source,
-                line,
-                "layout_check",
-                f"{message.removeprefix('DBC: ').strip(chr(34))}; loaded as written (cantools strict "
-                "layout checks off for this file)",
-            )
-            repairs.append(repair)
-            warnings.warn(str(repair), DbcRepairWarning, stacklevel=3)
+            overlaps = _check_overlaps(database, repaired, source)
+            if overlaps:
+                repairs.extend(overlaps)
+            else:  # cantools' reason was not an overlap we can locate: pass its words on
+                repair = DbcRepair(
+                    source,
+                    0,
+                    "layout_check",
+                    f"{message.removeprefix('DBC: ').strip(chr(34))}; loaded as written (cantools strict "
+                    "layout checks off for this file)",
+                )
+                repairs.append(repair)
+                warnings.warn(str(repair), DbcRepairWarning, stacklevel=3)
         else:
             raise _dbc_error(source, error) from error
     repairs.extend(_check_signals_fit(database, repaired, source))
     database.logtools_repairs = repairs
     database.logtools_source = source
     return database
+
+
+def _message_line(text: str, name: str) -> int:
+    found = re.search(rf"^[ \t]*BO_[ \t]+\d+[ \t]+{re.escape(name)}[ \t]*:", text, re.MULTILINE)
+    return text.count("\n", 0, found.start()) + 1 if found else 0
+
+
+def _payload_bits(signal) -> int:
+    """Bit mask of the payload bits (bit 8 * byte + bit-in-byte) a signal occupies."""
+    if signal.byte_order == "little_endian":
+        return ((1 << signal.length) - 1) << signal.start
+    msb_stream = 8 * (signal.start // 8) + 7 - signal.start % 8
+    mask = 0
+    for position in range(msb_stream, msb_stream + signal.length):
+        mask |= 1 << (8 * (position // 8) + 7 - position % 8)
+    return mask
+
+
+def _check_overlaps(database: Database, text: str, source: str) -> list[DbcRepair]:
+    """Warn about every pair of signals sharing payload bits in the same frame (each decodes as written).
+
+    Signals on different pages of one multiplexer may share bits; that is not an overlap.
+    """
+    found = []
+    for message in database.messages:
+        signals = [(signal, _payload_bits(signal)) for signal in message.signals]
+        for i, (first, first_bits) in enumerate(signals):
+            for second, second_bits in signals[i + 1 :]:
+                if not first_bits & second_bits:
+                    continue
+                a, b = first.multiplexer_signal, second.multiplexer_signal
+                if a is not None and b is not None and (a != b or not set(first.multiplexer_ids) & set(second.multiplexer_ids)):
+                    continue
+                repair = DbcRepair(
+                    source,
+                    _message_line(text, message.name),
+                    "overlapping_signals",
+                    f"signals {first.name} and {second.name} of message {message.name} share bits; both "
+                    "kept and decoded as written (cantools' strict check refuses this)",
+                )
+                warnings.warn(str(repair), DbcRepairWarning, stacklevel=4)
+                found.append(repair)
+    return found
 
 
 def _check_signals_fit(database: Database, text: str, source: str) -> list[DbcRepair]:
@@ -317,11 +359,9 @@ def _check_signals_fit(database: Database, text: str, source: str) -> list[DbcRe
         for signal in message.signals:
             needed = signal_layout(signal).bytes_needed
             if needed > message.length:
-                bo_line = re.search(rf"^\s*BO_\s+\d+\s+{re.escape(message.name)}\s*:", text, re.MULTILINE)
-                line = text.count("\n", 0, bo_line.start()) + 1 if bo_line else 0
                 repair = DbcRepair(
                     source,
-                    line,
+                    _message_line(text, message.name),
                     "signal_past_message_end",
                     f"signal {message.name}.{signal.name} needs {needed} bytes but the message has "
                     f"{message.length}; kept, decoded (not NaN) only from frames at least {needed} bytes long",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import cantools
@@ -36,8 +37,11 @@ def test_repairs_keep_signal_layouts(reference_dir):
     # (layout, scaling) -- the repair does not change any signal's meaning.
     path = OPENDBC_DIR / "toyota_new_mc_pt_generated.dbc"
     theirs = cantools.database.load_file(path, strict=False)
-    with pytest.warns(DbcRepairWarning, match=r"line \d+: The signals PCS_TEMP and SET_ME_X10 are overlapping"):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         ours = load_dbc(path)
+    reported = [str(w.message) for w in caught if issubclass(w.category, DbcRepairWarning)]
+    assert any(re.search(r"line 256: signals (PCS_TEMP and SET_ME_X10|SET_ME_X10 and PCS_TEMP) of message PCS_HUD share bits", m) for m in reported)
     for message in theirs.messages:
         mine = ours.get_message_by_frame_id(message.frame_id)
         assert [(s.name, s.start, s.length, s.byte_order, s.scale, s.offset, s.is_signed) for s in mine.signals] == [
@@ -120,6 +124,24 @@ def test_invalid_frame_id_skips_only_that_message():
     assert any(m.startswith("t.dbc: line 9: message BAD: frame ID 1075054137") and "not a valid" in m for m in messages)
     assert "t.dbc: line 15: statement about skipped message 1075054137 skipped" in messages
     assert [m.name for m in database.messages] == ["GOOD"]
+
+
+def test_overlapping_signals_are_each_reported():
+    text = HEADER + (
+        "BO_ 100 M: 8 ECU\n"
+        ' SG_ A : 0|8@1+ (1,0) [0|255] "" ECU\n'
+        ' SG_ B : 4|8@1+ (1,0) [0|255] "" ECU\n'
+        ' SG_ C : 7|4@0+ (1,0) [0|15] "" ECU\n'
+    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        database = load_dbc_string(text, source="o.dbc")
+    messages = sorted(str(w.message) for w in caught)
+    # A = bits 0-7, B = bits 4-11, C (Motorola, MSB 7) = bits 4-7: every pair shares bits
+    pairs = {frozenset(m.split(": ")[2].split(" of")[0].removeprefix("signals ").split(" and ")) for m in messages}
+    assert pairs == {frozenset("AB"), frozenset("AC"), frozenset("BC")}
+    assert all(m.startswith("o.dbc: line 9: ") for m in messages)
+    assert {s.name for s in database.get_message_by_name("M").signals} == {"A", "B", "C"}
 
 
 def test_syntax_error_names_file_and_line(tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 
 from calib.vehicle import VehicleDataSheet
 from pipelines.esp import manoeuvres
-from pipelines.esp.controller import EspSettings, controller_array
+from pipelines.esp.controller import DEFAULT_SETTINGS, EspSettings, controller_array
 from pipelines.esp.lac import ControllerSetting, LoadAdaptiveControl
 from pipelines.esp.metrics import CaseMetrics, evaluate
 from pipelines.esp.plant import ExtraLoad, PlantParameters
@@ -88,7 +88,7 @@ def loaded_plant(truth: PlantParameters, spec: CaseSpec) -> PlantParameters:
 
 
 def controller_for(sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: CaseSpec, true_mass_kg: float,
-                   settings: EspSettings = EspSettings()) -> tuple[np.ndarray, ControllerSetting | None]:
+                   settings: EspSettings = DEFAULT_SETTINGS) -> tuple[np.ndarray, ControllerSetting | None]:
     """The controller array and setting of a case (only data sheet, table and mass estimate enter)."""
     if not spec.esp:
         return controller_array(sheet, None, math.inf, settings), None
@@ -108,7 +108,7 @@ def _manoeuvre(spec: CaseSpec, amplitude_rad: float = 0.0) -> manoeuvres.Manoeuv
 
 
 def run_case(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: CaseSpec,
-             settings: EspSettings = EspSettings()) -> CaseResult:
+             settings: EspSettings = DEFAULT_SETTINGS) -> CaseResult:
     """Simulate and judge one case on the true plant."""
     plant = loaded_plant(truth, spec)
     controller, setting = controller_for(sheet, lac, spec, plant.mass_kg, settings)
@@ -139,7 +139,7 @@ def run_case(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAdaptiveC
 
 
 def stability_limit(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: CaseSpec,
-                    speeds_mps: np.ndarray | None = None, settings: EspSettings = EspSettings()
+                    speeds_mps: np.ndarray | None = None, settings: EspSettings = DEFAULT_SETTINGS
                     ) -> tuple[float, float]:
     """(highest entry speed that passes, highest entry speed without a spin) [m/s] on ``speeds_mps``
     (default 40-120 km/h in 2 km/h steps) for the lane change ``spec.maneuver``; NaN if none.

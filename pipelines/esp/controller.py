@@ -68,8 +68,11 @@ class EspSettings:
     integral_leak_s: float = 0.3
 
 
+DEFAULT_SETTINGS = EspSettings()
+
+
 def controller_array(sheet: VehicleDataSheet, gains: PidGains | None, characteristic_speed_mps: float,
-                     settings: EspSettings = EspSettings()) -> np.ndarray:
+                     settings: EspSettings = DEFAULT_SETTINGS) -> np.ndarray:
     """Pack the controller for the numba loop; ``gains=None`` is a vehicle without ESP."""
     c = np.zeros(N_CONTROLLER)
     c[C_ENABLED] = 0.0 if gains is None else 1.0

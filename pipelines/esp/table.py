@@ -29,7 +29,7 @@ from calib.results import FrictionCalibration, InertiaCalibration
 from calib.vehicle import AIR_DENSITY, STANDARD_GRAVITY, VehicleDataSheet
 from logtools.errors import ConfigError
 from pipelines.esp import manoeuvres
-from pipelines.esp.controller import EspSettings, PidGains, controller_array
+from pipelines.esp.controller import DEFAULT_SETTINGS, EspSettings, PidGains, controller_array
 from pipelines.esp.plant import ExtraLoad, PlantParameters
 from pipelines.esp.simulation import simulate
 
@@ -202,7 +202,7 @@ def fit_characteristic_speed(speeds_mps: np.ndarray, road_wheel_angles_rad: np.n
 
 
 def controller_array_for(plant: PlantParameters, gains: PidGains | None, v_ch: float,
-                         settings: EspSettings = EspSettings()) -> np.ndarray:
+                         settings: EspSettings = DEFAULT_SETTINGS) -> np.ndarray:
     """Controller array from the plant's data-sheet quantities (the design model is data-sheet based)."""
     from types import SimpleNamespace
 
@@ -215,7 +215,7 @@ def controller_array_for(plant: PlantParameters, gains: PidGains | None, v_ch: f
 
 # ---------------------------------------------------------------- trajectory optimisation
 def manoeuvre_cost(plant: PlantParameters, gains: PidGains, v_ch: float, tests: list[manoeuvres.Manoeuvre],
-                   options: TableOptions, settings: EspSettings = EspSettings()) -> float:
+                   options: TableOptions, settings: EspSettings = DEFAULT_SETTINGS) -> float:
     """J = mean over tests of (rms(r - r_ref)/s_r)^2 + w_beta (max|beta|/s_beta)^2 + w_E E_brake / (m v^2 / 2)
     + w_a (brake-torque swings), plus 100 for a spin (|beta| > 10 deg) [1]."""
     controller = controller_array_for(plant, gains, v_ch, settings)

@@ -1,0 +1,140 @@
+"""ESP reference model, controller allocation, load-adaptive switching, manoeuvre geometry and criteria."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipelines.esp import manoeuvres
+from pipelines.esp.controller import PidGains, controller_array, esp_step
+from pipelines.esp.lac import LoadAdaptiveControl
+from pipelines.esp.metrics import cones_hit, evaluate
+from pipelines.esp.plant import PlantParameters
+from pipelines.esp.reference import reference_yaw_rate
+from pipelines.esp.simulation import N_RECORD, SimulationResult
+from pipelines.esp.table import GainTable, GainTableEntry
+from pipelines.simulator.vehicle import default_vehicle
+
+SHEET = default_vehicle().data_sheet()
+
+
+def test_reference_yaw_rate_is_the_bicycle_formula_bounded_by_friction() -> None:
+    # Reference: r = v delta / (L (1 + (v/v_ch)^2)) by hand; bound 0.85 mu g / v (paper sec. 4). Tolerance 1e-12.
+    v, delta, wheelbase, v_ch = 20.0, 0.01, 2.7, 25.0
+    assert reference_yaw_rate(v, delta, wheelbase, v_ch) == pytest.approx(
+        v * delta / (wheelbase * (1 + (v / v_ch) ** 2)), rel=1e-12)
+    assert reference_yaw_rate(v, 0.2, wheelbase, v_ch, road_friction=0.9) == pytest.approx(
+        0.85 * 0.9 * 9.80665 / v, rel=1e-12)
+    assert reference_yaw_rate(v, -0.2, wheelbase, v_ch) < 0
+
+
+def _step(yaw_rate: float, steering_wheel_angle: float) -> np.ndarray:
+    c = controller_array(SHEET, PidGains(50000.0, 0.0, 0.0), 25.0)
+    brakes = np.zeros(4)
+    esp_step(np.zeros(3), c, 20.0, yaw_rate, steering_wheel_angle, np.full(4, 20.0), 1e-3, brakes)
+    return brakes
+
+
+def test_oversteer_brakes_the_outer_front_and_understeer_the_inner_rear() -> None:
+    # Reference: the allocation rule of van Zanten (SAE 2000-01-1633); left turn: outer = right.
+    swa = 0.02 * SHEET.steering_ratio  # r_ref about 0.07 rad/s at 20 m/s
+    over = _step(yaw_rate=0.4, steering_wheel_angle=swa)
+    assert over[1] > 0 and over[[0, 2, 3]].sum() == 0
+    under = _step(yaw_rate=-0.1, steering_wheel_angle=swa)
+    assert under[2] > 0 and under[[0, 1, 3]].sum() == 0
+    inside_deadband = _step(yaw_rate=float(reference_yaw_rate(20.0, 0.02, SHEET.wheelbase_m, 25.0)) + 0.01,
+                            steering_wheel_angle=swa)
+    assert inside_deadband.sum() == 0
+
+
+def test_brake_torque_is_the_moment_over_half_track_and_respects_the_slip_limit() -> None:
+    # Reference: T = M r_w / (t/2) by hand, M = kp * (error - deadband); slip above 2x the limit releases fully.
+    c = controller_array(SHEET, PidGains(10000.0, 0.0, 0.0), 25.0)
+    swa = 0.0
+    brakes = np.zeros(4)
+    esp_step(np.zeros(3), c, 20.0, 0.13, swa, np.full(4, 20.0), 1e-3, brakes)
+    moment = 10000.0 * (0.13 - 0.03)
+    assert brakes[1] == pytest.approx(moment * SHEET.tire_effective_radius_m / (0.5 * SHEET.track_width_front_m))
+    esp_step(np.zeros(3), c, 20.0, 0.13, swa, np.array([20.0, 20.0 * (1 - 0.31), 20.0, 20.0]), 1e-3, brakes)
+    assert brakes[1] == 0.0
+
+
+def _table() -> GainTable:
+    return GainTable(vehicle="t", curb_mass_kg=1810.0, entries=(
+        GainTableEntry(1810.0, 27.0, 1e5, 1e3, 1e3), GainTableEntry(2510.0, 100.0, 3e5, 2e3, 0.0)))
+
+
+def test_lac_switches_only_beyond_the_threshold_and_interpolates_the_table() -> None:
+    # Reference: linear interpolation by hand between the two entries; threshold 100 kg.
+    lac = LoadAdaptiveControl(_table(), 1810.0, threshold_kg=100.0)
+    kept = lac.select(1890.0)
+    assert not kept.switched and kept.characteristic_speed_mps == 27.0
+    switched = lac.select(2310.0)
+    assert switched.switched
+    assert switched.characteristic_speed_mps == pytest.approx(27.0 + (100.0 - 27.0) * 500 / 700)
+    assert switched.gains.kp == pytest.approx(1e5 + 2e5 * 500 / 700)
+    assert not lac.select(2310.0, enabled=False).switched
+    assert not lac.select(float("nan")).switched
+
+
+def test_gain_table_round_trips_through_its_dict() -> None:
+    table = _table()
+    assert GainTable.from_dict(table.to_dict()).entries == table.entries
+
+
+def test_iso3888_2_lane_widths_follow_the_standard() -> None:
+    # Reference: ISO 3888-2:2011 Table 1: 1.1 W + 0.25, W + 1, 1.3 W + 0.25 (>= 3 m), offset 1 m.
+    course = manoeuvres.LaneChangeCourse(1.89)
+    assert course.entry_width_m == pytest.approx(2.329)
+    assert course.side_width_m == pytest.approx(2.89)
+    assert course.exit_width_m == pytest.approx(3.0)
+    assert course.side_lane_centre_m - 0.5 * course.side_width_m == pytest.approx(0.5 * course.entry_width_m + 1.0)
+
+
+def test_sine_with_dwell_profile_timing() -> None:
+    # Reference: FMVSS 126 S7.9: peak A at 1/(4f) after BOS, dwell -A for 0.5 s from 3/(4f), completion at 1/f + 0.5.
+    amplitude = math.radians(100.0)
+    profile = manoeuvres.sine_with_dwell_profile(amplitude, begin_steer_s=0.5)
+    t = np.arange(profile.size) * 1e-3
+    assert profile[t < 0.5].max() == 0.0
+    assert profile.max() == pytest.approx(amplitude, rel=1e-4)
+    assert t[np.argmax(profile)] == pytest.approx(0.5 + 0.25 / 0.7, abs=2e-3)
+    dwell = (t > 0.5 + 0.75 / 0.7 + 0.01) & (t < 0.5 + 0.75 / 0.7 + 0.49)
+    assert np.all(profile[dwell] == -amplitude)
+    assert np.all(profile[t > manoeuvres.completion_of_steer_s(0.5) + 1e-3] == 0.0)
+
+
+def _synthetic(time: np.ndarray, yaw_rate: np.ndarray, y: np.ndarray) -> SimulationResult:
+    rec = np.zeros((time.size, N_RECORD))
+    rec[:, 0], rec[:, 6], rec[:, 2], rec[:, 4] = time, yaw_rate, y, 20.0
+    return SimulationResult(rec, 0.0, 0.0, float(time[-1]), 0.01, 5.0)
+
+
+def test_sine_with_dwell_criteria_on_a_known_decay() -> None:
+    # Reference: hand-made yaw rate: first peak 0.5 rad/s, then 0.15 rad/s (30 %) at COS+1.0 and
+    # 0.12 rad/s (24 %) at COS+1.75 -> fails only the 20 % criterion (FMVSS 126 S5.2.2).
+    t = np.arange(0, 4.5, 0.01)
+    cos_time = manoeuvres.completion_of_steer_s(0.5)
+    r = np.where(t < 1.0, 0.5 * np.sin(np.pi * (t - 0.5) / 0.5) * (t > 0.5), 0.0)
+    r = np.where(t >= cos_time + 0.9, np.interp(t, [cos_time + 1.0, cos_time + 1.75], [0.15, 0.12]), r)
+    man = manoeuvres.sine_with_dwell(math.radians(100.0))
+    plant = PlantParameters.from_data_sheet(SHEET)
+    metric = evaluate(_synthetic(t, r, np.full_like(t, 2.0)), plant, man)
+    assert metric.yaw_rate_ratio_1s == pytest.approx(0.30, abs=0.01)
+    assert not metric.passed and "1.75" in metric.reason
+
+
+def test_cones_hit_counts_the_cones_under_the_body() -> None:
+    # Reference: geometry by hand: along y = 0 the body (1.89 m wide) clears lane 1 (2.33 m); 1.2 m to the left it covers its left edge cones.
+    plant = PlantParameters.from_data_sheet(SHEET)
+    course = manoeuvres.LaneChangeCourse(plant.vehicle_width_m)
+    cones = course.cones()[:14]  # lane 1 cones (7 stations x 2 sides)
+    x = np.arange(-10.0, 30.0, 0.2)
+    straight = _synthetic(x / 20.0, np.zeros_like(x), np.zeros_like(x))
+    straight.records[:, 1] = x
+    assert cones_hit(straight, plant, cones) == 0
+    shifted = _synthetic(x / 20.0, np.zeros_like(x), np.full_like(x, 1.2))
+    shifted.records[:, 1] = x
+    assert cones_hit(shifted, plant, cones) == 7

@@ -1,0 +1,136 @@
+"""The gain table (v_ch fit, trajectory optimisation) and the `pipelines esp-table` / `esp` commands."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from logtools.io import write_toml
+from pipelines.cli import main as pipelines_main
+from pipelines.esp.controller import PidGains
+from pipelines.esp.table import (
+    GAIN_SCALE,
+    GainTable,
+    TableOptions,
+    build_table,
+    design_plant,
+    fit_characteristic_speed,
+    manoeuvre_cost,
+    optimisation_manoeuvres,
+    plant_at_mass,
+    steady_state_yaw_rates,
+)
+from pipelines.simulator.vehicle import default_vehicle
+
+SHEET = default_vehicle().data_sheet()
+TINY = TableOptions(mass_step_kg=700.0, max_iterations=4, workers=1)
+
+
+@pytest.fixture(scope="session")
+def tiny_table() -> GainTable:
+    return build_table(SHEET, TINY)
+
+
+def test_characteristic_speed_fit_recovers_a_bicycle_model() -> None:
+    # Reference: synthetic yaw rates from the bicycle formula with v_ch = 30 m/s. Tolerance 1e-3 relative.
+    v = np.array([10.0, 15.0, 20.0, 25.0, 30.0])
+    delta = np.full_like(v, 0.01)
+    r = v * delta / (2.7 * (1 + (v / 30.0) ** 2))
+    assert fit_characteristic_speed(v, delta, r, 2.7) == pytest.approx(30.0, rel=1e-3)
+
+
+def test_fitted_characteristic_speed_of_the_design_plant_matches_its_linear_gradient() -> None:
+    # Reference: v_ch = sqrt(L / K) with K = m_f/C_f - m_r/C_r of the tires (Gillespie eq. 6-15, 6-21).
+    # Tolerance 8 %: the fit runs at a_y = 2 m/s^2 where load transfer adds a little understeer.
+    plant = design_plant(SHEET)
+    speeds = np.array([10.0, 15.0, 20.0, 25.0, 30.0])
+    deltas, rates = steady_state_yaw_rates(plant, speeds)
+    fitted = fit_characteristic_speed(speeds, deltas, rates, plant.wheelbase_m)
+    assert fitted == pytest.approx(plant.characteristic_speed_mps(), rel=0.08)
+
+
+def test_table_spans_the_mass_range_and_optimisation_improves_on_its_start(tiny_table: GainTable) -> None:
+    # Reference: Nelder-Mead never returns worse than its start point (the GAIN_SCALE gains); v_ch grows
+    # with the trunk load as the analytic gradient of the loaded design plant says.
+    assert [e.mass_kg for e in tiny_table.entries] == [SHEET.nominal_mass_kg, SHEET.nominal_mass_kg + 700.0]
+    plant = design_plant(SHEET)
+    heavy = plant_at_mass(plant, SHEET.nominal_mass_kg + 700.0, TINY.design_load_behind_rear_axle_m)
+    assert (heavy.characteristic_speed_mps() > plant.characteristic_speed_mps()) == (
+        tiny_table.entries[1].characteristic_speed_mps > tiny_table.entries[0].characteristic_speed_mps)
+    entry = tiny_table.entries[0]
+    start_cost = manoeuvre_cost(plant, PidGains(*GAIN_SCALE), entry.characteristic_speed_mps,
+                                optimisation_manoeuvres(plant), TINY)
+    assert entry.cost <= start_cost + 1e-9
+    assert all(e.kp > 0 and e.ki > 0 and e.kd > 0 for e in tiny_table.entries)
+
+
+@pytest.fixture(scope="session")
+def cli_inputs(tmp_path_factory: pytest.TempPathFactory, tiny_table: GainTable) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("esp_cli")
+    vehicle = root / "vehicle.toml"
+    write_toml(vehicle, SHEET.to_dict())
+    gains = root / "gains.toml"
+    write_toml(gains, tiny_table.to_dict())
+    estimates = root / "replay" / "estimates.csv"
+    estimates.parent.mkdir()
+    pd.DataFrame({"log": ["a", "b", "c"], "extra_load_kg": [500, 500, 0], "estimator": "paper",
+                  "estimate_kg": [2280.0, 2300.0, 1820.0], "status": "ok"}).to_csv(estimates, index=False)
+    return {"root": root, "vehicle": vehicle, "gains": gains, "replay": estimates.parent}
+
+
+def test_esp_table_command_writes_a_readable_table(cli_inputs: dict[str, Path], capsys) -> None:
+    out = cli_inputs["root"] / "built.toml"
+    status = pipelines_main(["esp-table", "--vehicle", str(cli_inputs["vehicle"]), "-o", str(out), "--reduced",
+                             "--mass-step", "700", "--iterations", "2", "--workers", "1"])
+    assert status == 0
+    from logtools.io import read_toml
+
+    assert len(GainTable.from_dict(read_toml(out)).entries) == 2
+    assert pipelines_main(["esp-table", "--vehicle", str(cli_inputs["vehicle"]), "-o", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err
+
+
+def test_esp_case_uses_the_replay_estimate_for_its_load(cli_inputs: dict[str, Path], capsys) -> None:
+    # Reference: the mean of the two 500 kg estimates by hand (2290 kg) is what LAC gets.
+    out = cli_inputs["root"] / "case"
+    status = pipelines_main(["esp", "--vehicle", str(cli_inputs["vehicle"]), "--gains", str(cli_inputs["gains"]),
+                             "--load", "500", "--mass-estimate", str(cli_inputs["replay"]), "--maneuver", "dlc",
+                             "--lac", "on", "-o", str(out), "--json"])
+    assert status == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 1
+    row = rows[0]
+    assert row["mass_estimate_kg"] == pytest.approx(2290.0)
+    assert row["reference_mass_kg"] == pytest.approx(2290.0)
+    for key in ("load_kg", "lac", "esp", "maneuver", "passed", "reason", "yaw_rate_rms_error_rad_s",
+                "peak_sideslip_rad", "peak_lateral_deviation_m", "brake_energy_J", "stability_limit_mps"):
+        assert key in row
+    assert (out / "trajectory.png").exists() and (out / "timeseries.csv").exists()
+
+
+def test_esp_matrix_writes_one_report_with_every_case(cli_inputs: dict[str, Path], capsys) -> None:
+    out = cli_inputs["root"] / "matrix"
+    status = pipelines_main(["esp", "--vehicle", str(cli_inputs["vehicle"]), "--gains", str(cli_inputs["gains"]),
+                             "--matrix", "--no-limits", "-o", str(out), "--json"])
+    assert status == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 2 * 3 * 3
+    assert {(r["load_kg"], r["esp"], r["lac"]) for r in rows} == {
+        (load, esp, lac) for load in (0.0, 500.0) for esp, lac in ((False, False), (True, False), (True, True))}
+    assert (out / "report.html").stat().st_size > 10000 and (out / "report.md").exists()
+    assert all(math.isfinite(r["peak_sideslip_rad"]) for r in rows)
+
+
+def test_esp_bad_gain_table_is_a_one_line_error(cli_inputs: dict[str, Path], capsys) -> None:
+    bad = cli_inputs["root"] / "bad.toml"
+    bad.write_text("vehicle = 'x'\n")
+    status = pipelines_main(["esp", "--vehicle", str(cli_inputs["vehicle"]), "--gains", str(bad), "--load", "0",
+                             "--maneuver", "dlc", "-o", str(cli_inputs["root"] / "bad_out")])
+    assert status == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "bad.toml" in err and "Traceback" not in err

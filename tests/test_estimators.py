@@ -219,3 +219,35 @@ def test_fit_starts_afresh() -> None:
     estimator.fit(second)
     assert estimator.fit(first).mass_kg_ == again
     assert "independent_samples_per_s" in estimator.get_params()
+
+
+def test_converter_turbine_torque_matches_the_simulated_converter() -> None:
+    # Reference: the simulator's converter (pipelines.simulator, its own plant code) on a launch:
+    # the turbine torque from R_TC(SR) (omega_E / K(SR))^2 with the data-sheet curves, from the true
+    # speeds, equals the plant's turbine torque within 0.5 % while the converter is open and loaded.
+    from pipelines.estimation.model import converter_turbine_torque
+    from pipelines.simulator import default_vehicle, manoeuvres, simulate
+
+    vehicle = default_vehicle()
+    states = simulate(vehicle, manoeuvres.launch(throttle=0.45), 0.0, seed=0, record_every=10,
+                      with_truth=False).states
+    open_ = (states["lockup_engaged"] == 0) & (states["speed_ratio"].between(0.3, 0.85)) & (
+        states["turbine_torque_Nm"] > 30) & (states["gear_shift_active"] == 0)
+    model = converter_turbine_torque(states["engine_speed_rad_s"].to_numpy(), states["speed_ratio"].to_numpy(),
+                                     vehicle.data_sheet())
+    assert open_.sum() > 100
+    assert np.allclose(model[open_], states["turbine_torque_Nm"][open_], rtol=5e-3)
+
+
+def test_calibrated_torque_gain_is_divided_out() -> None:
+    # A logged torque 5 % high, with the friction calibration's engine_torque_gain = 1.05 (what calib
+    # finds from the converter's K-factor), recovers the true mass (noiseless launch; tolerance 0.1 %).
+    from dataclasses import replace
+
+    vehicle = SyntheticVehicle(mass_kg=2110.0)
+    df = synthetic_launch(vehicle, SyntheticSensors(torque_gain=1.05), engine_torque_N_m=150)
+    friction = replace(vehicle.friction_calibration(), engine_torque_gain=1.05)
+    gate = evaluate_gate(df)
+    regression = build_regression(df, SHEET, friction, vehicle.inertia_calibration())
+    regression["gated"], regression["window"] = gate.passed, gate.window_id
+    assert PaperEstimator().fit(regression).mass_kg_ == pytest.approx(2110.0, rel=1e-3)

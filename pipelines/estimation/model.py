@@ -69,6 +69,21 @@ def wheel_traction_force(
     return np.asarray(engine_torque, dtype=float) * torque_ratio * overall_ratio / tire_effective_radius_m
 
 
+def converter_turbine_torque(engine_speed: np.ndarray, speed_ratio: np.ndarray, sheet: VehicleDataSheet) -> np.ndarray:
+    """Turbine torque from the converter's characteristic curves, ``R_TC(SR) (omega_E / K(SR))^2`` [N*m].
+
+    The pump absorbs ``T_pump = (omega_E / K)^2`` (the capacity-factor definition of the data sheet);
+    the turbine delivers ``R_TC T_pump``.  Valid with the lock-up clutch open and SR below coupling.
+
+    Args:
+        engine_speed: omega_E [rad/s]. speed_ratio: SR [1]. sheet: the data sheet's K(SR) and R_TC(SR).
+    """
+    ratio = np.asarray(speed_ratio, dtype=float)
+    clipped = np.clip(np.nan_to_num(ratio, nan=0.0), 0.0, 1.0)
+    pump = (np.asarray(engine_speed, dtype=float) / sheet.capacity_factor(clipped)) ** 2
+    return np.where(np.isfinite(ratio), sheet.torque_ratio(clipped) * pump, np.nan)
+
+
 def rotating_inertia_force(equivalent_mass_kg: np.ndarray, wheel_acceleration: np.ndarray) -> np.ndarray:
     """Force spent accelerating the powertrain's rotating parts, ``m_eq a_x`` (eq. 7 as a mass) [N].
 
@@ -157,15 +172,24 @@ class ModelOptions:
             before differentiation [Hz]; 0 disables.
         torque_lag_s: delay of the engine-torque signal behind the accelerations [s], undone by
             moving the torque earlier.
-        torque_gain: factor applied to the engine torque (1 = as logged) [1]; the sensitivity
-            analysis varies it.
+        torque_gain: factor applied to the engine torque on top of dividing by the friction
+            calibration's ``engine_torque_gain`` (1 = as calibrated) [1]; the sensitivity analysis
+            varies it.
         headwind_mps: assumed wind against the car [m/s]: aero force ``C (v + v_wind)^2``.
+        traction_source: ``"engine_torque"`` (the paper: T_Ein R_TC i_TM i_FD / r_eff with the
+            calibrated equivalent mass of eq. 7) or ``"converter"`` (the turbine torque from the
+            converter's published curves, ``R_TC(SR) (omega_E / K(SR))^2``: independent of the
+            ECU's torque estimate, its gain, delay and the engine's own inertia).
+        rotating_mass_kg: equivalent mass per gear for the ``"converter"`` route [kg] (the
+            turbine-side rotating parts; None: the inertia calibration's value).
     """
 
     filter_cutoff_hz: float = 2.0
     torque_lag_s: float = 0.0
     torque_gain: float = 1.0
     headwind_mps: float = 0.0
+    traction_source: str = "engine_torque"
+    rotating_mass_kg: tuple[tuple[int, float], ...] | None = None
 
 
 def build_regression(
@@ -202,7 +226,10 @@ def build_regression(
     gear = np.nan_to_num(df["gear"].to_numpy(dtype=float), nan=0.0).round().astype(int)
     engine_speed = df["engine_speed"].to_numpy(dtype=float)
     turbine_speed = df["turbine_speed"].to_numpy(dtype=float)
-    torque = df["engine_torque"].to_numpy(dtype=float) * options.torque_gain
+    # the calibration's torque gain (logged / true, found from the converter's K-factor) is divided
+    # out, as calib did when it measured friction and inertia with the same signal
+    torque_gain = options.torque_gain / getattr(friction, "engine_torque_gain", 1.0)
+    torque = df["engine_torque"].to_numpy(dtype=float) * torque_gain
     torque = shift_signal(torque, sample_rate_hz, options.torque_lag_s)
     speed_ratio = converter_speed_ratio(turbine_speed, engine_speed)
     lockup = df["lockup_engaged"].to_numpy(dtype=float) > 0.5 if "lockup_engaged" in df else np.zeros(len(df), bool)
@@ -221,15 +248,23 @@ def build_regression(
         rows = gear == g
         overall[rows] = sheet.overall_ratio(int(g))
         equivalent_mass[rows] = inertia.equivalent_mass(int(g))
+        if options.rotating_mass_kg is not None:
+            equivalent_mass[rows] = dict(options.rotating_mass_kg).get(int(g), np.nan)
         friction_force[rows] = friction.friction_force(int(g), speed[rows])
 
     speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
     wheel_acceleration = derivative(speed_filtered, time_s)
     accelerometer = lowpass(df["longitudinal_acceleration"].to_numpy(dtype=float), sample_rate_hz, cutoff)
 
-    traction = lowpass(
-        wheel_traction_force(torque, torque_ratio, overall, sheet.tire_effective_radius_m), sample_rate_hz, cutoff
-    )
+    if options.traction_source == "converter":
+        turbine_torque = converter_turbine_torque(engine_speed, speed_ratio, sheet)
+        turbine_torque = np.where(lockup, np.nan, turbine_torque)
+        traction_raw = wheel_traction_force(turbine_torque, 1.0, overall, sheet.tire_effective_radius_m)
+    elif options.traction_source == "engine_torque":
+        traction_raw = wheel_traction_force(torque, torque_ratio, overall, sheet.tire_effective_radius_m)
+    else:
+        raise ValueError(f"traction_source must be 'engine_torque' or 'converter', got {options.traction_source!r}")
+    traction = lowpass(traction_raw, sample_rate_hz, cutoff)
     inertia_force = rotating_inertia_force(equivalent_mass, wheel_acceleration)
     road = friction.road_load
     air_speed = speed_filtered + options.headwind_mps

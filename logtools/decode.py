@@ -288,28 +288,44 @@ def decode(
         return result
 
     wanted = None if messages is None else set(messages)
-    keys = frames.frame_id.astype(np.uint64) | (frames.is_extended.astype(np.uint64) << np.uint64(32))
-    order = np.argsort(keys, kind="stable")
-    sorted_keys = keys[order]
-    boundaries = np.flatnonzero(sorted_keys[1:] != sorted_keys[:-1]) + 1
-    starts = np.concatenate(([0], boundaries))
-    ends = np.concatenate((boundaries, [len(sorted_keys)]))
-
     definitions: dict[int, Message] = {}
     for message in dbc.messages:
-        key = int(message.frame_id) | (int(bool(message.is_extended_frame)) << 32)
-        definitions[key] = message
+        definitions[int(message.frame_id) | (int(bool(message.is_extended_frame)) << 32)] = message
+    known_keys = np.array(sorted(definitions), np.uint64)
+    ordered_messages = [definitions[int(key)] for key in known_keys]
 
-    for start, end in zip(starts, ends, strict=True):
-        key = int(sorted_keys[start])
-        message = definitions.get(key)
-        if message is None:
-            report.unknown_frames[(key & 0xFFFFFFFF, bool(key >> 32))] = int(end - start)
+    # Group by a small code (index of the DBC message, or len(known) for unknown IDs): one
+    # searchsorted into the few DBC keys, then a stable radix argsort of 16-bit codes, O(n).
+    keys = frames.frame_id.astype(np.uint64) | (frames.is_extended.astype(np.uint64) << np.uint64(32))
+    unknown_code = len(known_keys)
+    if unknown_code:
+        position = np.minimum(np.searchsorted(known_keys, keys), unknown_code - 1)
+        matched = known_keys[position] == keys
+    else:
+        position = np.zeros(len(keys), np.intp)
+        matched = np.zeros(len(keys), bool)
+    code_type = np.int16 if unknown_code < np.iinfo(np.int16).max else np.int32
+    codes = np.where(matched, position, unknown_code).astype(code_type)
+    order = np.argsort(codes, kind="stable")
+    counts = np.bincount(codes, minlength=unknown_code + 1)
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+
+    if counts[unknown_code]:
+        unknown_keys = keys[~matched]
+        standard = unknown_keys <= np.uint64(0x7FF)
+        per_id = np.bincount(unknown_keys[standard].astype(np.intp), minlength=0x800)
+        for frame_id in np.flatnonzero(per_id):
+            report.unknown_frames[(int(frame_id), False)] = int(per_id[frame_id])
+        other, other_counts = np.unique(unknown_keys[~standard], return_counts=True)
+        for key, count in zip(other.tolist(), other_counts.tolist(), strict=True):
+            report.unknown_frames[(key & 0xFFFFFFFF, bool(key >> 32))] = count
+    report.n_decoded = int(len(keys) - counts[unknown_code])
+
+    for code, message in enumerate(ordered_messages):
+        count = int(counts[code])
+        if count == 0 or (wanted is not None and message.name not in wanted):
             continue
-        report.n_decoded += int(end - start)
-        if wanted is not None and message.name not in wanted:
-            continue
-        rows = order[start:end]
+        rows = order[starts[code] : starts[code] + count]
         width = max(8, message.length)
         data = frames.data[rows, : min(width, frames.data.shape[1])]
         values = decode_message_frames(message, data, frames.length[rows], report, choices)

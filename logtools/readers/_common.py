@@ -8,6 +8,7 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from logtools.errors import LogFormatError
@@ -34,7 +35,7 @@ def sniff(path: Path, head: bytes) -> str | None:
 def read_input(path: Path, expected: str, binary_magic: bytes | None = None) -> bytes:
     """The file's bytes; one-line errors for an empty file or a file of another format."""
     raw = path.read_bytes()
-    if not raw.strip():
+    if not raw[:4096].strip() and not raw.strip():
         raise LogFormatError(f"{path}: empty file; expected a {expected} log")
     found = sniff(path, raw[:8])
     if binary_magic is None:
@@ -59,67 +60,73 @@ def check_options(on_backwards: str, duplicates: str) -> None:
         raise ValueError(f"duplicates must be one of {ON_DUPLICATES}, got {duplicates!r}")
 
 
-def _duplicate_mask(frames: Frames) -> np.ndarray:
-    """True for each frame that repeats an earlier frame exactly (time, bus, ID, flags, length, data).
+@numba.njit(cache=True)
+def _backward_jumps(time_s):
+    """(number of frames earlier than their predecessor, index of the first one or -1)."""
+    count = 0
+    first = -1
+    for i in range(1, time_s.size):
+        if time_s[i] < time_s[i - 1]:
+            if first < 0:
+                first = i
+            count += 1
+    return count, first
 
-    Exact duplicates share a timestamp, so only runs of equal times need comparing: cheap on a
-    real log where ties are rare.
+
+@numba.njit(cache=True)
+def _duplicate_mask_sorted(time_s, bus, frame_id, is_ext, is_fd, length, data):
+    """True for each frame equal to an earlier one (time, bus, ID, flags, length, payload).
+
+    Exact duplicates share a timestamp, so on time-ordered frames only runs of equal times are
+    compared, pairwise: runs are a few frames long on a real log, so this is one linear pass.
     """
-    n = len(frames)
-    mask = np.zeros(n, bool)
-    if n < 2:
-        return mask
-    tie = frames.time_s[1:] == frames.time_s[:-1]
-    if not tie.any():
-        return mask
-    in_run = np.zeros(n, bool)
-    in_run[1:] |= tie
-    in_run[:-1] |= tie
-    rows = np.flatnonzero(in_run)
-    key = np.concatenate(
-        [
-            frames.time_s[rows].view(np.uint8).reshape(-1, 8),
-            frames.bus[rows].astype(np.int16).view(np.uint8).reshape(-1, 2),
-            frames.frame_id[rows].astype(np.uint32).view(np.uint8).reshape(-1, 4),
-            frames.is_extended[rows].view(np.uint8).reshape(-1, 1),
-            frames.is_fd[rows].view(np.uint8).reshape(-1, 1),
-            frames.length[rows].reshape(-1, 1),
-            frames.data[rows],
-        ],
-        axis=1,
-    )
-    _, first = np.unique(key, axis=0, return_index=True)
-    keep = np.zeros(len(rows), bool)
-    keep[first] = True
-    mask[rows[~keep]] = True
+    n = time_s.size
+    mask = np.zeros(n, np.bool_)
+    run_start = 0
+    for i in range(1, n):
+        if time_s[i] != time_s[i - 1]:
+            run_start = i
+            continue
+        for j in range(run_start, i):
+            if (
+                bus[j] == bus[i] and frame_id[j] == frame_id[i] and is_ext[j] == is_ext[i]
+                and is_fd[j] == is_fd[i] and length[j] == length[i]
+            ):  # fmt: skip
+                same = True
+                for c in range(length[i]):
+                    if data[i, c] != data[j, c]:
+                        same = False
+                        break
+                if same:
+                    mask[i] = True
+                    break
     return mask
 
 
 def finish(frames: Frames, path: Path, on_backwards: str, duplicates: str) -> Frames:
     """Enforce non-decreasing time (or sort and warn), count and optionally drop exact duplicates."""
     time_s = frames.time_s
-    if len(time_s) > 1:
-        step = np.diff(time_s)
-        backwards = np.flatnonzero(step < 0)
-        if backwards.size:
-            index = int(backwards[0]) + 1
-            if on_backwards == "error":
-                raise LogFormatError(
-                    f"{path}: frame {index}: time {time_s[index]:.6f} s is before the previous frame's "
-                    f"{time_s[index - 1]:.6f} s ({backwards.size} backward jumps in all); expected "
-                    f"non-decreasing times (read with on_backwards='sort' to sort them)"
-                )
-            order = np.argsort(time_s, kind="stable")
-            metadata = frames.metadata
-            frames = frames.take(order)
-            frames.metadata = metadata
-            frames.metadata["sorted_backward_jumps"] = int(backwards.size)
-            warnings.warn(
-                f"{path}: {backwards.size} backward time jumps (first at frame {index}); frames sorted by time",
-                stacklevel=3,
+    backwards, index = _backward_jumps(time_s)
+    if backwards:
+        if on_backwards == "error":
+            raise LogFormatError(
+                f"{path}: frame {index}: time {time_s[index]:.6f} s is before the previous frame's "
+                f"{time_s[index - 1]:.6f} s ({backwards} backward jumps in all); expected "
+                f"non-decreasing times (read with on_backwards='sort' to sort them)"
             )
-    duplicate = _duplicate_mask(frames)
-    count = int(duplicate.sum())
+        order = np.argsort(time_s, kind="stable")
+        metadata = frames.metadata
+        frames = frames.take(order)
+        frames.metadata = metadata
+        frames.metadata["sorted_backward_jumps"] = int(backwards)
+        warnings.warn(
+            f"{path}: {backwards} backward time jumps (first at frame {index}); frames sorted by time",
+            stacklevel=3,
+        )
+    duplicate = _duplicate_mask_sorted(
+        frames.time_s, frames.bus, frames.frame_id, frames.is_extended, frames.is_fd, frames.length, frames.data
+    )
+    count = int(np.count_nonzero(duplicate))
     frames.metadata["duplicate_frames"] = count
     if count and duplicates == "drop":
         metadata = frames.metadata

@@ -124,6 +124,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
     n = buf.size
     width = data.shape[1]
     error_frame_word = np.array([101, 114, 114, 111, 114, 102, 114, 97, 109, 101], np.uint8)  # "errorframe"
+    canfd_word = np.array([99, 97, 110, 102, 100], np.uint8)  # "canfd"
     pos = 0
     k = 0
     line = 0
@@ -182,7 +183,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
         t0 = p
         t1 = _token_end(buf, p, e)
         channel = _number(buf, t0, t1, 10)
-        if t1 - t0 == 5 and _word_ci(buf, t0, e, np.array([99, 97, 110, 102, 100], np.uint8)):  # "canfd"
+        if t1 - t0 == 5 and _word_ci(buf, t0, e, canfd_word):
             p = _skip(buf, t1, e)
             c1 = _token_end(buf, p, e)
             channel = _number(buf, p, c1, 10)
@@ -226,8 +227,10 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
                     remote += 1
                     pos = nxt
                     continue
-            if nbytes > 64 or nbytes > width:
+            if nbytes > 64:
                 return k, remote, error_frames, other, 10, line, start
+            if nbytes > width:
+                return k, remote, error_frames, other, 12, line, start  # caller retries with 64-byte rows
             for j in range(nbytes):
                 value = _number(buf, p, f1, base)
                 if value < 0 or value > 255:
@@ -348,19 +351,23 @@ def read_asc(
     raw = read_input(path, "Vector ASC")
     base, relative, start_time, date_text = _header(raw)
     buf = np.frombuffer(raw, np.uint8)
-    capacity = int(np.count_nonzero(buf == 10)) + 1
-    width = 64 if re.search(rb"^\s*\d+[.,]\d*\s+canfd", raw, re.I | re.M) else 8
-    time_s = np.empty(capacity, np.float64)
-    bus = np.empty(capacity, np.int16)
-    frame_id = np.empty(capacity, np.uint32)
-    is_ext = np.empty(capacity, np.bool_)
-    is_fd = np.empty(capacity, np.bool_)
-    length = np.empty(capacity, np.uint8)
-    data = np.zeros((capacity, width), np.uint8)
-    count, remote, error_frames, other, code, line, line_start = _parse(
-        buf, base, relative, _KEYWORD_BYTES, _KEYWORD_OFFSETS, _DLC_TO_LENGTH,
-        time_s, bus, frame_id, is_ext, is_fd, length, data,
-    )  # fmt: skip
+    # The shortest frame line, "0 1 1 Rx d 0\n", has 13 bytes: an upper bound on the frame count
+    # without a pass over the file (untouched capacity costs address space, not memory).
+    capacity = len(raw) // 12 + 1
+    for width in (8, 64):
+        time_s = np.empty(capacity, np.float64)
+        bus = np.empty(capacity, np.int16)
+        frame_id = np.empty(capacity, np.uint32)
+        is_ext = np.empty(capacity, np.bool_)
+        is_fd = np.empty(capacity, np.bool_)
+        length = np.empty(capacity, np.uint8)
+        data = np.zeros((capacity, width), np.uint8)
+        count, remote, error_frames, other, code, line, line_start = _parse(
+            buf, base, relative, _KEYWORD_BYTES, _KEYWORD_OFFSETS, _DLC_TO_LENGTH,
+            time_s, bus, frame_id, is_ext, is_fd, length, data,
+        )  # fmt: skip
+        if code != 12:
+            break
     metadata: dict = {
         "format": "asc",
         "remote_frames_skipped": int(remote),
@@ -382,13 +389,13 @@ def read_asc(
         warnings.warn(f"{message}; dropped the half-written last line", stacklevel=2)
     sl = slice(0, count)
     frames = Frames(
-        time_s=time_s[sl].copy(),
-        bus=bus[sl].copy(),
-        frame_id=frame_id[sl].copy(),
-        is_extended=is_ext[sl].copy(),
-        is_fd=is_fd[sl].copy(),
-        length=length[sl].copy(),
-        data=data[sl].copy(),
+        time_s=time_s[sl],
+        bus=bus[sl],
+        frame_id=frame_id[sl],
+        is_extended=is_ext[sl],
+        is_fd=is_fd[sl],
+        length=length[sl],
+        data=data[sl],
         start_time=start_time,
         source=str(path),
         metadata=metadata,

@@ -40,6 +40,15 @@ from logtools.errors import LogFormatError
 from logtools.frames import Frames
 from logtools.readers._common import check_options, finish, read_input
 
+try:  # isal is an optional accelerator with zlib's API and output
+    from isal.isal_zlib import decompress as _decompress
+    from isal.isal_zlib import error as _isal_error
+
+    _ZLIB_ERRORS: tuple[type[Exception], ...] = (zlib.error, _isal_error)
+except ImportError:  # pragma: no cover - depends on the environment
+    _decompress = zlib.decompress
+    _ZLIB_ERRORS = (zlib.error,)
+
 _FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 _OBJECT_HEADER = struct.Struct("<4sHHLL")
 _CONTAINER_HEADER = struct.Struct("<H6xL4x")
@@ -75,7 +84,8 @@ def _walk(buf, fill, time_s, bus, frame_id, is_ext, is_fd, length, data):
     """One pass over the object stream; with fill=False only counts and detects CAN FD.
 
     Returns (frames, objects, remote, error frames, other objects, has_fd, status, offset):
-    status 0 ok, 1 missing signature at offset, 2 object cut off at offset, 3 bad header at offset.
+    status 0 ok, 1 missing signature at offset, 2 object cut off at offset, 3 bad header at offset,
+    4 a CAN FD object met with 8-byte rows (the caller retries with 64).
     """
     n = buf.size
     pos = 0
@@ -143,6 +153,8 @@ def _walk(buf, fill, time_s, bus, frame_id, is_ext, is_fd, length, data):
                     pos = nxt
                     continue
                 has_fd = True
+                if width < 64:
+                    return k, objects, remote, error_frames, other, has_fd, 4, pos
                 if fill:
                     nbytes = min(np.int64(buf[body + 14]), 64, width)
                     ident = _u32(buf, body + 4)
@@ -159,6 +171,8 @@ def _walk(buf, fill, time_s, bus, frame_id, is_ext, is_fd, length, data):
                     pos = nxt
                     continue
                 has_fd = True
+                if width < 64:
+                    return k, objects, remote, error_frames, other, has_fd, 4, pos
                 if fill:
                     valid = min(np.int64(buf[body + 2]), 64, width)
                     ext_offset = np.int64(buf[body + 35])
@@ -194,6 +208,23 @@ def _systemtime(values: tuple[int, ...]) -> float | None:
     return calendar.timegm((year, month, day, hour, minute, second)) + millis / 1000.0
 
 
+def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes, str]:
+    """(content, "") or (b"", what is wrong) for one container."""
+    _, method, uncompressed, body = container
+    if method == 2:
+        try:
+            content = _decompress(body)
+        except _ZLIB_ERRORS as exc:
+            return b"", f"container does not decompress ({exc})"
+    elif method == 0:
+        content = bytes(body)
+    else:
+        return b"", f"unknown container compression method {method} (expected 0 or 2)"
+    if uncompressed and len(content) != uncompressed:
+        return b"", f"container holds {len(content)} bytes, its header states {uncompressed}"
+    return content, ""
+
+
 def read_blf(
     path: str | Path,
     *,
@@ -210,10 +241,10 @@ def read_blf(
     header = _FILE_HEADER.unpack_from(raw)
     header_size, stated_file_size, stated_objects = header[1], header[10], header[12]
     start_time = _systemtime(header[14:22])
-    pieces: list[bytes] = []
-    container_offsets: list[int] = []  # file byte offset of each container
-    stream_offsets: list[int] = [0]  # offset of each container's bytes in the stream
+    # Walk the containers first, then inflate them (ISA-L's inflate when installed: twice zlib's speed).
+    containers: list[tuple[int, int, int, memoryview]] = []  # (file offset, method, size stated, body)
     damage: tuple[int, str] | None = None
+    view = memoryview(raw)
     pos = header_size
     size = len(raw)
     while pos < size:
@@ -234,50 +265,57 @@ def read_blf(
             break
         if obj_type == LOG_CONTAINER:
             method, uncompressed = _CONTAINER_HEADER.unpack_from(raw, pos + _OBJECT_HEADER.size)
-            body = raw[pos + _OBJECT_HEADER.size + _CONTAINER_HEADER.size : pos + obj_size]
-            if method == 2:
-                try:
-                    content = zlib.decompress(body)
-                except zlib.error as exc:
-                    damage = (pos, f"container does not decompress ({exc})")
-                    break
-            elif method == 0:
-                content = body
-            else:
-                damage = (pos, f"unknown container compression method {method} (expected 0 or 2)")
-                break
-            if uncompressed and len(content) != uncompressed:
-                damage = (pos, f"container holds {len(content)} bytes, its header states {uncompressed}")
-                break
-            pieces.append(content)
-            container_offsets.append(pos)
-            stream_offsets.append(stream_offsets[-1] + len(content))
+            body = view[pos + _OBJECT_HEADER.size + _CONTAINER_HEADER.size : pos + obj_size]
+            containers.append((pos, method, uncompressed, body))
         pos += obj_size + obj_size % 4
+    contents = [_inflate(container) for container in containers]
+    pieces: list[bytes] = []
+    container_offsets: list[int] = []  # file byte offset of each container
+    stream_offsets: list[int] = [0]  # offset of each container's bytes in the stream
+    for (offset, _, _, _), (content, problem) in zip(containers, contents, strict=True):
+        if problem:
+            damage = (offset, problem)  # the first damaged container, before any later damage
+            break
+        pieces.append(content)
+        container_offsets.append(offset)
+        stream_offsets.append(stream_offsets[-1] + len(content))
+    del view
     stream = np.frombuffer(b"".join(pieces), np.uint8)
-    empty = np.zeros(0, np.int64)
-    count, objects, _, _, _, has_fd, status, offset = _walk(
-        stream, False, np.zeros(0), empty.astype(np.int16), empty.astype(np.uint32),
-        empty.astype(bool), empty.astype(bool), empty.astype(np.uint8), np.zeros((0, 8), np.uint8),
-    )  # fmt: skip
+    # A CAN object has at least 48 bytes: an upper bound on the frame count without a counting pass
+    # (untouched capacity costs address space only).  CAN FD objects restart the walk with 64-byte rows.
+    capacity = len(stream) // 48 + 1
+    for width in (8, 64):
+        time_s = np.empty(capacity, np.float64)
+        bus = np.empty(capacity, np.int16)
+        frame_id = np.empty(capacity, np.uint32)
+        is_ext = np.empty(capacity, np.bool_)
+        is_fd = np.empty(capacity, np.bool_)
+        length = np.empty(capacity, np.uint8)
+        data = np.zeros((capacity, width), np.uint8)
+        filled, objects, remote, error_frames, other, _has_fd, status, offset = _walk(
+            stream, True, time_s, bus, frame_id, is_ext, is_fd, length, data
+        )
+        if status != 4:
+            break
     if status and damage is None:
         index = int(np.searchsorted(stream_offsets, offset, side="right")) - 1
-        what = {1: "expected an object signature 'LOBJ'", 2: "object cut off by the end of the data", 3: "object smaller than its CAN record"}[status]
-        damage = (container_offsets[min(index, len(container_offsets) - 1)], f"{what} at byte {offset - stream_offsets[index]} of the container's content")
+        what = {
+            1: "expected an object signature 'LOBJ'",
+            2: "object cut off by the end of the data",
+            3: "object smaller than its CAN record",
+        }[status]
+        damage = (
+            container_offsets[min(index, len(container_offsets) - 1)],
+            f"{what} at byte {offset - stream_offsets[index]} of the container's content",
+        )
     if damage is None and stated_objects and objects < stated_objects:
         damage = (pos, f"the header states {stated_objects} objects, the file holds {objects}")
     if damage is None and stated_file_size and size < stated_file_size:
         damage = (size, f"the header states {stated_file_size} bytes, the file has {size}")
-    width = 64 if has_fd else 8
-    time_s = np.empty(count, np.float64)
-    bus = np.empty(count, np.int16)
-    frame_id = np.empty(count, np.uint32)
-    is_ext = np.empty(count, np.bool_)
-    is_fd = np.empty(count, np.bool_)
-    length = np.empty(count, np.uint8)
-    data = np.zeros((count, width), np.uint8)
-    filled, objects, remote, error_frames, other, _, _, _ = _walk(
-        stream, True, time_s, bus, frame_id, is_ext, is_fd, length, data
-    )
+    sl = slice(0, filled)
+    time_s, bus, frame_id, is_ext, is_fd, length, data = (
+        time_s[sl], bus[sl], frame_id[sl], is_ext[sl], is_fd[sl], length[sl], data[sl],
+    )  # fmt: skip
     metadata: dict = {
         "format": "blf",
         "remote_frames_skipped": int(remote),

@@ -40,6 +40,7 @@ _EXPECTED = {
     8: "expected at most 8 data bytes (classic) or 64 (CAN FD)",
     9: "expected a hex flags nibble after '##'",
     10: "expected a CAN FD length (0-8, 12, 16, 20, 24, 32, 48 or 64 bytes)",
+    11: "expected at most 256 distinct interface names",
 }
 
 
@@ -55,7 +56,7 @@ def _hex(c: int) -> int:
 
 
 @numba.njit(cache=True)
-def _parse(buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id, is_ext, is_fd, length, data):
+def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, frame_id, is_ext, is_fd, length, data):
     n = buf.size
     width = data.shape[1]
     pos = 0
@@ -63,6 +64,7 @@ def _parse(buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id,
     line = 0
     remote = 0
     error_frames = 0
+    interfaces = 0
     while pos < n:
         line += 1
         start = pos
@@ -129,6 +131,8 @@ def _parse(buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id,
         fd_frame = False
         if p < e and buf[p] == 35:
             fd_frame = True
+            if width < 64:
+                return k, remote, error_frames, 12, line, start  # caller retries with 64-byte rows
             p += 1
             if p >= e or _hex(buf[p]) < 0:
                 return k, remote, error_frames, 9, line, start
@@ -165,9 +169,21 @@ def _parse(buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id,
             continue
         seconds[k] = sec
         fraction[k] = frac
-        iface_start[k] = s0
-        iface_len[k] = s1 - s0
-        iface_hash[k] = h
+        # Interfaces are few: a linear search of the table seen so far is the fastest map.
+        found = -1
+        for j in range(interfaces):
+            if table_hash[j] == h:
+                found = j
+                break
+        if found < 0:
+            if interfaces == table_hash.size:
+                return k, remote, error_frames, 11, line, start
+            found = interfaces
+            table_hash[found] = h
+            table_start[found] = s0
+            table_len[found] = s1 - s0
+            interfaces += 1
+        bus[k] = found
         frame_id[k] = ident & 0x1FFFFFFF
         is_ext[k] = extended
         is_fd[k] = fd_frame
@@ -189,21 +205,26 @@ def read_candump(
     check_options(on_backwards, duplicates)
     raw = read_input(path, "candump")
     buf = np.frombuffer(raw, np.uint8)
-    capacity = int(np.count_nonzero(buf == 10)) + 1
-    width = 64 if b"##" in raw else 8
-    seconds = np.empty(capacity, np.int64)
-    fraction = np.empty(capacity, np.float64)
-    iface_start = np.empty(capacity, np.int64)
-    iface_len = np.empty(capacity, np.int64)
-    iface_hash = np.empty(capacity, np.int64)
-    frame_id = np.empty(capacity, np.uint32)
-    is_ext = np.empty(capacity, np.bool_)
-    is_fd = np.empty(capacity, np.bool_)
-    length = np.empty(capacity, np.uint8)
-    data = np.zeros((capacity, width), np.uint8)
-    count, remote, error_frames, code, line, line_start = _parse(
-        buf, seconds, fraction, iface_start, iface_len, iface_hash, frame_id, is_ext, is_fd, length, data
-    )
+    # The shortest line, "(1) a 1#\n", has 9 bytes: an upper bound on the frame count without a
+    # pass over the file.  Unused capacity is never touched, so it costs address space, not memory.
+    capacity = len(raw) // 9 + 1
+    for width in (8, 64):
+        seconds = np.empty(capacity, np.int64)
+        fraction = np.empty(capacity, np.float64)
+        bus = np.empty(capacity, np.int16)
+        table_start = np.zeros(256, np.int64)
+        table_len = np.zeros(256, np.int64)
+        table_hash = np.zeros(256, np.int64)
+        frame_id = np.empty(capacity, np.uint32)
+        is_ext = np.empty(capacity, np.bool_)
+        is_fd = np.empty(capacity, np.bool_)
+        length = np.empty(capacity, np.uint8)
+        data = np.zeros((capacity, width), np.uint8)
+        count, remote, error_frames, code, line, line_start = _parse(
+            buf, seconds, fraction, bus, table_start, table_len, table_hash, frame_id, is_ext, is_fd, length, data
+        )
+        if code != 12:
+            break
     metadata: dict = {"format": "candump", "remote_frames_skipped": int(remote), "error_frames_skipped": int(error_frames)}
     if code:
         message = f"{path}: line {line} (byte {line_start}): {_EXPECTED[code]}; found {line_text(raw, line_start)!r}"
@@ -215,45 +236,35 @@ def read_candump(
         metadata["truncated"] = {"line": int(line), "byte_offset": int(line_start), "dropped_lines": 1}
         warnings.warn(f"{message}; dropped the half-written last line", stacklevel=2)
     sl = slice(0, count)
-    bus, names = _bus_numbers(raw, iface_hash[sl], iface_start[sl], iface_len[sl])
+    names = {}
+    for index in range(int(np.count_nonzero(table_len))):
+        start = int(table_start[index])
+        names[index] = raw[start : start + int(table_len[index])].decode("utf-8", "replace")
     metadata["bus_names"] = names
     sec = seconds[sl]
     frac = fraction[sl]
     start_time = None
     if count:
-        time_s = (sec - sec[0]).astype(np.float64) + (frac - frac[0])
+        time_s = (sec - sec[0]).astype(np.float64)
+        time_s += frac
+        time_s -= frac[0]
         first = float(sec[0]) + float(frac[0])
         if first >= _EPOCH_PLAUSIBLE_S:
             start_time = first
         else:
-            time_s = time_s + first
+            time_s += first
     else:
         time_s = np.zeros(0)
     frames = Frames(
         time_s=time_s,
-        bus=bus,
-        frame_id=frame_id[sl].copy(),
-        is_extended=is_ext[sl].copy(),
-        is_fd=is_fd[sl].copy(),
-        length=length[sl].copy(),
-        data=data[sl].copy() if count < capacity else data,
+        bus=bus[sl],
+        frame_id=frame_id[sl],
+        is_extended=is_ext[sl],
+        is_fd=is_fd[sl],
+        length=length[sl],
+        data=data[sl],
         start_time=start_time,
         source=str(path),
         metadata=metadata,
     )
     return finish(frames, path, on_backwards, duplicates)
-
-
-def _bus_numbers(raw: bytes, hashes: np.ndarray, starts: np.ndarray, lengths: np.ndarray):
-    if hashes.size == 0:
-        return np.zeros(0, np.int16), {}
-    unique, first, inverse = np.unique(hashes, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty(len(unique), np.int16)
-    rank[order] = np.arange(len(unique), dtype=np.int16)
-    names = {}
-    for position in order:
-        index = first[position]
-        start = int(starts[index])
-        names[int(rank[position])] = raw[start : start + int(lengths[index])].decode("utf-8", "replace")
-    return rank[inverse.ravel()], names

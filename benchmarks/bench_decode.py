@@ -1,0 +1,207 @@
+"""Decoding speed, file -> per-message DataFrames: the usual per-frame path vs logtools, in one run.
+
+    .venv/bin/python benchmarks/bench_decode.py [--frames 1000000] [--baseline-frames 200000] [--workdir DIR]
+
+The log is the real comma2k19 RAV4 segment (buses 0 and 1, 98,800 frames in 60 s) tiled in time
+to ``--frames`` frames, written as BLF, candump, ASC (logtools writers) and MF4 (asammdf), decoded
+with opendbc's ``toyota_new_mc_pt_generated.dbc``.  Cases, each in its own subprocess (so that
+peak memory, ``VmHWM``, is the case's own, imports included):
+
+- ``baseline``: python-can's reader for the format + ``cantools`` ``decode_message`` per frame,
+  rows collected per message into DataFrames (the usual path).  It runs on the first
+  ``--baseline-frames`` frames and its time is extrapolated linearly to the full log (printed as such).
+- ``ours``: ``logtools.read_frames`` + ``logtools.decode`` on the whole file.
+- ``asammdf`` (MF4 only): ``MDF.extract_bus_logging`` with the same DBC, on the whole file.
+
+Each subprocess first reads a tiny file of the same format so that imports and numba's on-disk
+cache are loaded before timing (a one-off cost of about a second per process), then times its
+case ``--repeat`` times and keeps the best (the machine is shared; the best run is the least
+disturbed one, for both sides alike).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(PROJECT_ROOT))
+REFERENCE = PROJECT_ROOT.parent / "shared" / "reference"
+RAV4_DIR = REFERENCE / "logs" / "comma2k19-rav4"
+DBC_PATH = REFERENCE / "dbc" / "opendbc" / "toyota_new_mc_pt_generated.dbc"
+SEGMENT_S = 60.0
+FORMATS = {"blf": ".blf", "candump": ".log", "asc": ".asc", "mf4": ".mf4"}
+
+
+def build_frames(count: int):
+    """The RAV4 frames (buses 0, 1) tiled in time to ``count`` frames."""
+    from logtools.frames import Frames
+
+    t = np.load(RAV4_DIR / "CAN_raw_can_t.npy")
+    address = np.load(RAV4_DIR / "CAN_raw_can_address.npy")
+    src = np.load(RAV4_DIR / "CAN_raw_can_src.npy")
+    data = np.load(RAV4_DIR / "CAN_raw_can_data.npy").view(np.uint8).reshape(-1, 8)
+    keep = src < 2
+    order = np.argsort(t[keep], kind="stable")
+    time_s = np.round((t[keep][order] - t[keep].min()) * 1e6) / 1e6
+    tiles = -(-count // len(time_s))
+    tiled_time = (time_s[None, :] + SEGMENT_S * np.arange(tiles)[:, None]).ravel()[:count]
+    pick = np.tile(np.arange(len(time_s)), tiles)[:count]
+    return Frames(
+        time_s=tiled_time,
+        bus=(src[keep][order][pick] + 1).astype(np.int16),
+        frame_id=address[keep][order][pick].astype(np.uint32),
+        is_extended=np.zeros(count, bool),
+        is_fd=np.zeros(count, bool),
+        length=np.full(count, 8, np.uint8),
+        data=data[keep][order][pick],
+        start_time=1533198887.0,
+    )
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory [MB] (VmHWM: unlike ru_maxrss it is not inherited over exec)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def run_case(case: str, kind: str, path: Path, warm: Path, limit: int, repeat: int) -> dict:
+    """One case inside this (fresh) process, timed ``repeat`` times (best kept); seconds, frames, peak RSS."""
+    import can
+    import pandas as pd
+
+    from logtools.dbc import load_dbc
+    from logtools.decode import decode
+    from logtools.readers import read_frames
+
+    dbc = load_dbc(DBC_PATH)
+    by_id = {message.frame_id: message for message in dbc.messages}
+
+    def ours() -> tuple[int, int]:
+        frames = read_frames(path)
+        messages = decode(frames, dbc)
+        return len(frames), sum(len(df) for df in messages.values())
+
+    def asammdf_case(target: Path) -> tuple[int, int]:
+        from asammdf import MDF
+
+        with MDF(str(target)) as mdf:
+            decoded = mdf.extract_bus_logging({"CAN": [(str(DBC_PATH), 0)]})
+            return -1, sum(int(group.channel_group.cycles_nr) for group in decoded.groups)
+
+    def baseline() -> tuple[int, int]:
+        readers = {"blf": can.BLFReader, "candump": can.CanutilsLogReader, "asc": can.ASCReader, "mf4": can.MF4Reader}
+        collected: dict[str, tuple[list, list]] = {}
+        count = 0
+        for message in readers[kind](str(path)):
+            if count == limit:
+                break
+            count += 1
+            definition = by_id.get(message.arbitration_id)
+            if definition is None:
+                continue
+            try:
+                values = dbc.decode_message(message.arbitration_id, message.data, decode_choices=False)
+            except Exception:  # short or malformed frames: skipped as a user's loop would
+                continue
+            times, rows_list = collected.setdefault(definition.name, ([], []))
+            times.append(message.timestamp)
+            rows_list.append(values)
+        messages = {name: pd.DataFrame(rows_list, index=times) for name, (times, rows_list) in collected.items()}
+        return count, sum(len(df) for df in messages.values())
+
+    if case == "ours":
+        decode(read_frames(warm), dbc)  # imports, numba caches
+        run = ours
+    elif case == "asammdf":
+        asammdf_case(warm)
+        run = lambda: asammdf_case(path)  # noqa: E731
+    else:
+        run = baseline
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        count, rows = run()
+        best = min(best, time.perf_counter() - start)
+    if count < 0:
+        count = len(read_frames(path))
+    return {"seconds": best, "frames": count, "decoded_rows": rows, "peak_mb": _peak_rss_mb()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=1_000_000)
+    parser.add_argument("--baseline-frames", type=int, default=200_000)
+    parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--repeat", type=int, default=3, help="timings per case, best kept (default 3)")
+    parser.add_argument("--case", help=argparse.SUPPRESS)
+    parser.add_argument("--kind", help=argparse.SUPPRESS)
+    parser.add_argument("--path", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--warm", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case, args.kind, args.path, args.warm, args.baseline_frames, args.repeat)))
+        return
+
+    from logtools.writers import write_frames
+
+    with tempfile.TemporaryDirectory(dir=args.workdir) as folder:
+        workdir = Path(folder)
+        frames = build_frames(args.frames)
+        small = build_frames(2_000)
+        paths = {}
+        start = time.perf_counter()
+        for kind, suffix in FORMATS.items():
+            paths[kind] = write_frames(frames, workdir / f"log{suffix}")
+            write_frames(small, workdir / f"warm{suffix}")
+        print(f"log: {len(frames):,} frames (RAV4 comma2k19 segment tiled), written as "
+              + ", ".join(f"{k} {paths[k].stat().st_size / 1e6:.0f} MB" for k in FORMATS)
+              + f" in {time.perf_counter() - start:.1f} s")
+        print(f"baseline timed on the first {args.baseline_frames:,} frames and extrapolated to the whole log; "
+              f"each case in its own process, best of {args.repeat} runs\n")
+        header = f"{'format':8} {'case':40} {'time [s]':>9} {'M frames/s':>10} {'peak MB':>8} {'ratio':>7}"
+        print(header)
+        print("-" * len(header))
+        results = []
+        for kind in FORMATS:
+            cases = ["baseline", "asammdf", "ours"] if kind == "mf4" else ["baseline", "ours"]
+            measured = {}
+            for case in cases:
+                output = subprocess.run(
+                    [sys.executable, __file__, "--case", case, "--kind", kind, "--path", str(paths[kind]),
+                     "--warm", str(workdir / f"warm{FORMATS[kind]}"), "--baseline-frames", str(args.baseline_frames),
+                     "--repeat", str(args.repeat)],
+                    check=True, capture_output=True, text=True,
+                ).stdout  # fmt: skip
+                result = json.loads(output.strip().splitlines()[-1])
+                seconds = result["seconds"]
+                if case == "baseline":
+                    seconds *= len(frames) / result["frames"]  # extrapolated to the whole log
+                measured[case] = seconds
+                rate = len(frames) / seconds / 1e6
+                reference = measured["asammdf"] if (kind == "mf4" and case == "ours") else measured["baseline"]
+                label = {
+                    "baseline": f"python-can {kind} reader + cantools per frame" + (" (extrap.)" if result["frames"] < len(frames) else ""),
+                    "ours": "logtools read_frames + decode",
+                    "asammdf": "asammdf extract_bus_logging",
+                }[case]
+                ratio = reference / seconds
+                print(f"{kind:8} {label:40} {seconds:9.2f} {rate:10.2f} {result['peak_mb']:8.0f} {ratio:6.1f}x")
+                results.append({"format": kind, "case": case, **result, "seconds_full_log": seconds})
+            if kind == "mf4":
+                print(f"{'':8} {'(ours vs per-frame baseline)':40} {'':9} {'':10} {'':8} {measured['baseline'] / measured['ours']:6.1f}x")
+        print("\nratio: baseline time / this case's time (for MF4 ours: asammdf time / ours)")
+
+
+if __name__ == "__main__":
+    main()

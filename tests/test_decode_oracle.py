@@ -12,7 +12,7 @@ from cantools.database.can import Message
 from cantools.database.errors import DecodeError
 from decode_support import RAV4_DIR, make_frames, opendbc_databases, values_equal
 
-from logtools.decode import decode
+from logtools.decode import decode, decode_report
 from logtools.frames import Frames
 
 PAYLOADS_PER_MESSAGE = 20
@@ -164,6 +164,12 @@ def test_unknown_frames_are_counted_not_decoded(databases):
     assert decoded.report.unknown_frames == {(0x7FF, False): 2, (0x1ABCDE, True): 1}
     assert decoded.report.n_decoded == 1
     assert list(decoded) == ["WHEEL_SPEEDS"]
+    report = decode_report(frames, database)
+    assert report.unknown_frames == decoded.report.unknown_frames and report.n_decoded == 1
+    assert "1 of 4 frames decoded; 3 frames of 2 IDs the DBC lacks" == report.summary()
+    # a bus filter counts only that bus's frames
+    frames.bus[:] = [0, 1, 1, 0]
+    assert decode(frames, database, bus=1).report.unknown_frames == {(0x7FF, False): 1, (0x1ABCDE, True): 1}
 
 
 @pytest.fixture(scope="session")
@@ -204,3 +210,50 @@ def test_rav4_wheel_speeds_and_steering_match_comma(rav4_frames, databases):
     # Bus 0 carries 53,800 frames (reference README); the rest of the IDs are counted, not errors.
     assert decoded.report.n_frames == 53_800
     assert decoded.report.n_decoded + decoded.report.n_unknown == 53_800
+
+
+NESTED_MULTIPLEX_DBC = """VERSION ""
+
+BU_: ECU
+
+BO_ 2566844926 NESTED: 8 ECU
+ SG_ MUX M : 0|2@1+ (1,0) [0|3] "" ECU
+ SG_ SUB m1M : 2|2@1+ (1,0) [0|3] "" ECU
+ SG_ A m0 : 8|8@1- (0.5,1) [0|0] "" ECU
+ SG_ B m2 : 16|12@0+ (0.1,0) [0|0] "" ECU
+ SG_ C m3 : 40|8@1+ (1,0) [0|0] "" ECU
+ SG_ D : 63|8@0+ (2,0) [0|0] "" ECU
+
+SG_MUL_VAL_ 2566844926 SUB MUX 1-1;
+SG_MUL_VAL_ 2566844926 A MUX 0-0;
+SG_MUL_VAL_ 2566844926 B SUB 2-2;
+SG_MUL_VAL_ 2566844926 C SUB 3-3;
+"""
+
+
+def test_nested_multiplexing_matches_cantools():
+    # Reference: cantools 45.1 decode_message on an extended-multiplexing message (SG_MUL_VAL_,
+    # a multiplexer selected by another multiplexer) with an extended ID; exact/1e-9.
+    from logtools.dbc import load_dbc_string
+
+    database = load_dbc_string(NESTED_MULTIPLEX_DBC, source="nested.dbc")
+    message = database.get_message_by_name("NESTED")
+    assert message.is_extended_frame
+    rng = np.random.default_rng(1)
+    payloads = [rng.integers(0, 256, 8, dtype=np.uint8).tobytes() for _ in range(200)]
+    frames = make_frames([message.frame_id] * 200, [True] * 200, payloads)
+    table = decode(frames, database)["NESTED"]
+    decoded_by_cantools = 0
+    for row, payload in enumerate(payloads):
+        try:
+            expected = database.decode_message(message.frame_id, payload, decode_choices=False)
+        except DecodeError:  # MUX = 2 or 3, or SUB = 0 or 1 under MUX = 1: no page defined
+            continue
+        decoded_by_cantools += 1
+        for name in table.columns:
+            if name in expected:
+                assert values_equal(expected[name], table[name].iloc[row]), (name, payload.hex())
+            else:
+                assert np.isnan(table[name].iloc[row]), (name, payload.hex())
+    assert decoded_by_cantools > 50
+    assert set(expected) <= set(table.columns)

@@ -28,6 +28,7 @@ import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import cantools
 from cantools.database import Database
@@ -278,12 +279,12 @@ def load_dbc_string(text: str, source: str = "<string>", strict: bool = True) ->
     for repair in repairs:
         warnings.warn(str(repair), DbcRepairWarning, stacklevel=3)
     try:
-        database = cantools.database.load_string(repaired, "dbc", strict=strict)
+        database = cast(Database, cantools.database.load_string(repaired, "dbc", strict=strict))
     except Exception as error:  # cantools raises its own ParseError/Error/ValueError family
         message = " ".join(str(error).split())
         if strict and ("overlapping" in message or "does not fit" in message):
             try:
-                database = cantools.database.load_string(repaired, "dbc", strict=False)
+                database = cast(Database, cantools.database.load_string(repaired, "dbc", strict=False))
             except Exception as second:
                 raise _dbc_error(source, second) from second
             overlaps = _check_overlaps(database, repaired, source)
@@ -302,8 +303,8 @@ def load_dbc_string(text: str, source: str = "<string>", strict: bool = True) ->
         else:
             raise _dbc_error(source, error) from error
     repairs.extend(_check_signals_fit(database, repaired, source))
-    database.logtools_repairs = repairs
-    database.logtools_source = source
+    database.logtools_repairs = repairs  # type: ignore[attr-defined]
+    database.logtools_source = source  # type: ignore[attr-defined]
     return database
 
 
@@ -336,7 +337,7 @@ def _check_overlaps(database: Database, text: str, source: str) -> list[DbcRepai
                 if not first_bits & second_bits:
                     continue
                 a, b = first.multiplexer_signal, second.multiplexer_signal
-                if a is not None and b is not None and (a != b or not set(first.multiplexer_ids) & set(second.multiplexer_ids)):
+                if a is not None and b is not None and (a != b or not set(first.multiplexer_ids or ()) & set(second.multiplexer_ids or ())):
                     continue
                 repair = DbcRepair(
                     source,

@@ -243,7 +243,7 @@ def _count_unselected(message: Message, raw_by_name: dict, valid_by_name: dict, 
     count = 0
     for signal in message.signals:
         if signal.is_multiplexer and signal.multiplexer_signal is None:
-            known = sorted({i for s in message.signals if s.multiplexer_signal == signal.name for i in s.multiplexer_ids})
+            known = sorted({i for s in message.signals if s.multiplexer_signal == signal.name for i in s.multiplexer_ids or ()})
             count += int(np.count_nonzero(~np.isin(raw_by_name[signal.name], np.asarray(known, np.uint64))))
     return count
 

@@ -68,7 +68,7 @@ class BusParameters:
 
 
 def _send_times(cycle_s: float, end_s: float, rng: np.random.Generator, jitter_s: float) -> np.ndarray:
-    phase = rng.uniform(0.0, cycle_s)
+    phase = rng.uniform(3 * jitter_s, cycle_s)  # the first frame never before t = 0
     nominal = np.arange(phase, end_s, cycle_s)
     jitter = np.clip(rng.normal(0.0, jitter_s, nominal.size), -3 * jitter_s, 3 * jitter_s)
     return np.round(nominal + jitter, 6)  # microsecond time stamps, as a logger writes them

@@ -1,7 +1,8 @@
 """A test-drive campaign from one seed, as a test engineer would drive it.
 
-Calibration runs on a proving ground (grade up to 0.4 %, wind up to 3 m/s, each run driven in
-both directions so that grade and wind cancel in pairs):
+Calibration runs on a proving ground (a straight track of uniform grade up to 0.4 %, steady wind up
+to 2 m/s, each run driven in both directions so that grade and wind cancel in pairs, to first
+order: the pair average of aero keeps ``C w^2`` in A, at most about 2.5 N):
 - coast-downs in neutral from ~115 to ~15 km/h (SAE J2263 style), three pairs;
 - steady cruise in each gear at three speeds (``truth.CRUISE_SPEEDS_KMH``), both directions;
 - constant-acceleration runs in gears 1-3 at the reference mass, three rates each.
@@ -42,6 +43,7 @@ TABLE2_LAUNCHES = {0.0: 4, 300.0: 6, 500.0: 4}
 EXTRA_LAUNCHES = {150.0: 3, 700.0: 3}
 URBAN_LOADS = (0.0, 150.0, 300.0, 500.0, 700.0)
 PROVING_GROUND_MAX_GRADE = 0.004
+PROVING_GROUND_MAX_WIND_MPS = 2.0  # J2263 asks for low wind; the pair average keeps a C w^2 bias in A
 ROAD_MAX_GRADE = 0.03
 MAX_WIND_MPS = 3.0
 
@@ -102,7 +104,7 @@ def plan_campaign(small: bool = False) -> list[LogPlan]:
             formats = ("blf", "mcap") if load in TABLE2_LAUNCHES else ("blf",)
             add(f"launch_{load:.0f}kg_{run + 1}", "launch", load, formats, {})
     for load in ((0.0, 500.0) if small else URBAN_LOADS):
-        add(f"urban_{load:.0f}kg", "urban", load, ("blf",), {"duration_s": 60.0 if small else 180.0})
+        add(f"urban_{load:.0f}kg", "urban", load, ("blf",), {"duration_s": 60.0 if small else 150.0})
     return plans
 
 
@@ -115,9 +117,8 @@ def _pair_road(seed: int, pair_id: str, kind: str) -> tuple[GradeProfile, float]
     """The proving-ground road and wind shared by both directions of a pair."""
     digest = sum((i + 1) * ord(ch) for i, ch in enumerate(pair_id))
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1_000_003, digest]))
-    wind = float(rng.uniform(-MAX_WIND_MPS, MAX_WIND_MPS))
-    if kind == "coastdown":
-        return GradeProfile.random(rng, PROVING_GROUND_MAX_GRADE, length_m=3500.0, spacing_m=500.0), wind
+    wind = float(rng.uniform(-PROVING_GROUND_MAX_WIND_MPS, PROVING_GROUND_MAX_WIND_MPS))
+    # a straight test track of uniform grade: driven both ways, grade and wind flip sign exactly
     return GradeProfile.constant(float(rng.uniform(-PROVING_GROUND_MAX_GRADE, PROVING_GROUND_MAX_GRADE))), wind
 
 
@@ -197,7 +198,8 @@ def write_log_files(generated: GeneratedLog, out_dir: Path) -> list[Path]:
 
     written = []
     for suffix in generated.plan.formats:
-        written.append(write_frames(generated.frames, out_dir / log_path(generated.plan, suffix)))
+        options = {"compression_level": 9} if suffix == "blf" else {}
+        written.append(write_frames(generated.frames, out_dir / log_path(generated.plan, suffix), **options))
     written.append(atomic_write_text(out_dir / generated.row["truth"],
                                      json.dumps(generated.truth, indent=1, sort_keys=True) + "\n"))
     return written

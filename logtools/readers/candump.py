@@ -44,15 +44,18 @@ _EXPECTED = {
 }
 
 
+_POWERS_OF_TEN = 10.0 ** np.arange(19)
+
+# Value of each byte as a hex digit, -1 if it is none (a table: no branches in the hot loop).
+_HEX_TABLE = np.full(256, -1, np.int16)
+for _digit, _char in enumerate(b"0123456789ABCDEF"):
+    _HEX_TABLE[_char] = _digit
+    _HEX_TABLE[bytes([_char]).lower()[0]] = _digit
+
+
 @numba.njit(cache=True, inline="always")
 def _hex(c: int) -> int:
-    if 48 <= c <= 57:
-        return c - 48
-    if 65 <= c <= 70:
-        return c - 55
-    if 97 <= c <= 102:
-        return c - 87
-    return -1
+    return _HEX_TABLE[c]
 
 
 @numba.njit(cache=True)
@@ -101,7 +104,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
                 fi = fi * 10 + (buf[p] - 48)
                 fd += 1
                 p += 1
-            frac = fi / 10.0**fd
+            frac = fi / _POWERS_OF_TEN[min(fd, 18)]
         if p >= e or buf[p] != 41:
             return k, remote, error_frames, 3, line, start
         p += 1
@@ -119,8 +122,11 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
             p += 1
         ident = 0
         nd = 0
-        while p < e and _hex(buf[p]) >= 0:
-            ident = ident * 16 + _hex(buf[p])
+        while p < e:
+            digit = _HEX_TABLE[buf[p]]
+            if digit < 0:
+                break
+            ident = ident * 16 + digit
             nd += 1
             p += 1
         if nd == 0 or nd > 8:
@@ -143,12 +149,18 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
             continue
         limit = 64 if fd_frame else 8
         nbytes = 0
-        while p < e and _hex(buf[p]) >= 0:
-            if p + 1 >= e or _hex(buf[p + 1]) < 0:
+        while p < e:
+            high = _HEX_TABLE[buf[p]]
+            if high < 0:
+                break
+            if p + 1 >= e:
+                return k, remote, error_frames, 7, line, start
+            low = _HEX_TABLE[buf[p + 1]]
+            if low < 0:
                 return k, remote, error_frames, 7, line, start
             if nbytes >= limit or nbytes >= width:
                 return k, remote, error_frames, 8, line, start
-            data[k, nbytes] = _hex(buf[p]) * 16 + _hex(buf[p + 1])
+            data[k, nbytes] = high * 16 + low
             nbytes += 1
             p += 2
         # Newer candump writes an optional direction token (T/R) after the payload.

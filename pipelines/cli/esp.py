@@ -135,7 +135,14 @@ def _rows_json(rows: list[dict]) -> str:
 # ---------------------------------------------------------------- command
 def _do_esp(args: argparse.Namespace) -> int:
     from calib.vehicle import VehicleDataSheet
-    from pipelines.esp.cases import CaseSpec, matrix_specs, run_case, run_matrix, stability_limit
+    from pipelines.esp.cases import (
+        CaseSpec,
+        amplitude_sweep,
+        matrix_specs,
+        run_case,
+        run_matrix,
+        stability_limit,
+    )
     from pipelines.esp.lac import LoadAdaptiveControl
 
     inputs = tuple(p for p in (args.vehicle, args.gains, args.friction, args.inertia, args.mass_estimate) if p)
@@ -160,7 +167,9 @@ def _do_esp(args: argparse.Namespace) -> int:
                                 "load_behind_rear_axle_m": args.load_position}) for s in specs]
         results = run_matrix(truth, sheet, lac, specs, with_limits=not args.no_limits)
         rows = [r.row() for r in results]
-        _write_matrix_report(output, table, results, rows, args)
+        sweep = [row for spec in specs if spec.maneuver == "dlc"
+                 for row in amplitude_sweep(truth, sheet, lac, spec)] if not args.no_limits else []
+        _write_matrix_report(output, table, results, rows, args, sweep)
     else:
         if args.load is None or args.maneuver is None:
             raise ConfigError("one case needs --load and --maneuver (or use --matrix)")
@@ -204,7 +213,8 @@ def _write_case(output: Path, result, rows: list[dict]) -> None:
         atomic_write_bytes(output / "trajectory.png", _png(figures.trajectory_figure([result], result.spec.label)))
 
 
-def _write_matrix_report(output: Path, table, results, rows: list[dict], args: argparse.Namespace) -> None:
+def _write_matrix_report(output: Path, table, results, rows: list[dict], args: argparse.Namespace,
+                         sweep: list[dict]) -> None:
     from pipelines.esp import figures
     from pipelines.report.html import HtmlReport
 
@@ -219,6 +229,17 @@ def _write_matrix_report(output: Path, table, results, rows: list[dict], args: a
     report.add_heading("Verdicts and metrics")
     report.add_table(shown, caption="One row per case (SI units; limits = highest passing entry speed, m/s)",
                      float_format=".3g")
+    if sweep:
+        report.add_heading("Open-loop DLC at other steering amplitudes")
+        report.add_paragraph("Lateral offset reached before x = 45 m [m] (pass needs the vehicle fully in the "
+                             "ISO 3888-2 side lane, then back in its own lane, no spin); / = verdict.")
+        pivot = pd.DataFrame(sweep)
+        pivot["case"] = [f"{r['load_kg']:.0f} kg, " + ("no ESP" if not r["esp"] else ("LAC" if r["lac"] else "no LAC"))
+                         for r in sweep]
+        pivot["cell"] = [f"{r['lateral_offset_reached_m']:.2f} / {'pass' if r['passed'] else 'fail'}" for r in sweep]
+        report.add_table(pivot.pivot(index="case", columns="amplitude_deg", values="cell").reset_index(),
+                         caption="rows: case; columns: steering-wheel amplitude [deg]")
+        atomic_write_text(output / "amplitude_sweep.json", _rows_json(sweep))
     images: dict[str, bytes] = {"gain_table.png": _png(figures.gain_table_figure(table))}
     for maneuver in dict.fromkeys(r.spec.maneuver for r in results):
         group = [r for r in results if r.spec.maneuver == maneuver]

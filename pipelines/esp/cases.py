@@ -65,6 +65,7 @@ class CaseResult:
             "yaw_rate_rms_error_rad_s": m["yaw_rate_rms_error_rad_s"], "peak_sideslip_rad": m["peak_sideslip_rad"],
             "peak_lateral_deviation_m": m["peak_lateral_deviation_m"], "brake_energy_J": m["brake_energy_J"],
             "cones_hit": m["cones_hit"], "entry_speed_mps": self.spec.speed_mps,
+            "lateral_offset_reached_m": m["lateral_offset_reached_m"],
             "true_mass_kg": self.plant.mass_kg,
             "mass_estimate_kg": self.spec.mass_estimate_kg,
             "reference_mass_kg": self.setting.reference_mass_kg if self.setting else None,
@@ -99,7 +100,8 @@ def controller_for(sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: Case
 
 def _manoeuvre(spec: CaseSpec, amplitude_rad: float = 0.0) -> manoeuvres.Manoeuvre:
     if spec.maneuver == "dlc":
-        return manoeuvres.paper_double_lane_change(spec.speed_mps, spec.road_friction)
+        return manoeuvres.paper_double_lane_change(spec.speed_mps, spec.road_friction,
+                                                   amplitude_rad or math.radians(120.0))
     if spec.maneuver == "iso3888-2":
         return manoeuvres.iso3888_2(spec.speed_mps, spec.road_friction)
     if spec.maneuver == "sine-dwell":
@@ -159,6 +161,25 @@ def stability_limit(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAd
         if not metric.reason.startswith("spun"):
             no_spin = float(speed)
     return best, no_spin
+
+
+def amplitude_sweep(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: CaseSpec,
+                    amplitudes_deg: tuple[float, ...] = (40.0, 60.0, 80.0, 100.0, 120.0, 140.0),
+                    settings: EspSettings = DEFAULT_SETTINGS) -> list[dict[str, object]]:
+    """The open-loop DLC at other steering-wheel amplitudes: where the reference is not yet clipped
+    by the friction bound, a wrong v_ch matters most.  Rows: amplitude_deg, passed, reason,
+    lateral_offset_reached_m, peak_sideslip_rad, brake_energy_J."""
+    plant = loaded_plant(truth, spec)
+    controller, _ = controller_for(sheet, lac, spec, plant.mass_kg, settings)
+    rows = []
+    for amplitude in amplitudes_deg:
+        man = _manoeuvre(replace(spec, maneuver="dlc"), math.radians(amplitude))
+        metric = evaluate(manoeuvres.run(plant, controller, man), plant, man)
+        rows.append({"load_kg": spec.load_kg, "esp": spec.esp, "lac": spec.lac and spec.esp, "amplitude_deg": amplitude,
+                     "passed": metric.passed, "lateral_offset_reached_m": metric.lateral_offset_reached_m,
+                     "peak_sideslip_rad": metric.peak_sideslip_rad, "brake_energy_J": metric.brake_energy_J,
+                     "reason": metric.reason})
+    return rows
 
 
 def matrix_specs(loads_kg: tuple[float, ...] = (0.0, 500.0), maneuvers: tuple[str, ...] = MANOEUVRES,

@@ -144,11 +144,13 @@ def double_lane_change_profile(amplitude_rad: float = math.radians(120.0), perio
     return steer
 
 
-def paper_double_lane_change(speed_mps: float = 80 * KPH, road_friction: float = 0.9) -> Manoeuvre:
+def paper_double_lane_change(speed_mps: float = 80 * KPH, road_friction: float = 0.9,
+                             amplitude_rad: float = math.radians(120.0)) -> Manoeuvre:
     """The paper's test: mu 0.9, 80 km/h, +/-120 deg steering wheel, open loop (sec. 5)."""
     lead_m = speed_mps * 1.0 - 12.0  # the first steer (t = 1 s) starts at the entry lane's end
     return Manoeuvre(name="dlc", speed_mps=speed_mps, duration_s=10.0, road_friction=road_friction,
-                     steer_profile=double_lane_change_profile(), start_x_m=-lead_m)
+                     steer_profile=double_lane_change_profile(amplitude_rad), start_x_m=-lead_m,
+                     amplitude_rad=amplitude_rad)
 
 
 def iso3888_2(speed_mps: float = 80 * KPH, road_friction: float = 0.9) -> Manoeuvre:

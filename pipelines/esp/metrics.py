@@ -29,6 +29,8 @@ class CaseMetrics:
         entry_speed_mps: [m/s]. exit_speed_mps: at the end of the record [m/s].
         yaw_rate_ratio_1s, yaw_rate_ratio_175s: sine with dwell, yaw rate 1.0 / 1.75 s after the
             completion of steer over the first peak [1].
+        amplitude_rad: steering-wheel amplitude [rad]. lateral_offset_reached_m: open-loop DLC, the
+            largest y before x = 45 m (the side lane) [m].
     """
 
     maneuver: str
@@ -44,6 +46,7 @@ class CaseMetrics:
     yaw_rate_ratio_1s: float = float("nan")
     yaw_rate_ratio_175s: float = float("nan")
     amplitude_rad: float = float("nan")
+    lateral_offset_reached_m: float = float("nan")
 
     def to_dict(self) -> dict[str, object]:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
@@ -113,7 +116,8 @@ def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeu
                                   f"(allowed |y| <= {exit_tolerance:.2f} m, 15 deg)")
     else:
         verdict, reason = True, f"reached {reached:.2f} m and returned (final y {y[-1]:.2f} m)"
-    return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=deviation, **common)
+    return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=deviation,
+                       amplitude_rad=manoeuvre.amplitude_rad, lateral_offset_reached_m=reached, **common)
 
 
 def _evaluate_sine_with_dwell(result: SimulationResult, manoeuvre: Manoeuvre, common: dict) -> CaseMetrics:

@@ -73,7 +73,7 @@ class DecodedMessages(dict):
 
 @dataclass(frozen=True)
 class _Layout:
-    """Where a signal's bits are: per byte of the payload, the shift to apply (see _byte_shifts)."""
+    """Where a signal's bits are: per byte of the payload, the shift to apply (see signal_layout)."""
 
     first_byte: int
     shifts: tuple[int, ...]  # shift of byte first_byte + k into the raw value (negative: right)
@@ -171,8 +171,11 @@ def decode_message_frames(
 ) -> dict[str, np.ndarray]:
     """Decode every row of ``data`` as ``message``: signal name -> array of physical values."""
     n = data.shape[0]
-    if data.shape[1] < message.length:
-        data = np.pad(data, ((0, 0), (0, message.length - data.shape[1])))
+    # Signals may lie past the DBC length (load_dbc warns); zero padding keeps indexing in range
+    # and the rows of frames too short for a signal are NaN (valid_rows).
+    needed = max([message.length, *(signal_layout(signal).bytes_needed for signal in message.signals)])
+    if data.shape[1] < needed:
+        data = np.pad(data, ((0, 0), (0, needed - data.shape[1])))
     words = _words(data) if data.shape[1] >= 8 and message.length <= 8 else None
     raw_by_name: dict[str, np.ndarray] = {}
     valid_by_name: dict[str, np.ndarray | None] = {}

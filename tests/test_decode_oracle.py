@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cantools.database.can import Message
+from cantools.database.can import Message, Signal
 from cantools.database.errors import DecodeError
 from decode_support import RAV4_DIR, make_frames, opendbc_databases, values_equal
 
@@ -257,3 +257,17 @@ def test_nested_multiplexing_matches_cantools():
                 assert np.isnan(table[name].iloc[row]), (name, payload.hex())
     assert decoded_by_cantools > 50
     assert set(expected) <= set(table.columns)
+
+
+def test_signal_past_the_message_end_is_nan_not_a_crash():
+    # A signal reaching byte 9 of an 8-byte message (a DBC error load_dbc warns about): frames of
+    # 8 bytes cannot carry it -> NaN; the signals that fit decode as cantools decodes them.
+    from cantools.database import Database
+
+    inside = Signal("INSIDE", 0, 8)
+    outside = Signal("OUTSIDE", 60, 8)
+    message = Message(frame_id=0x123, name="M", length=8, signals=[inside, outside], strict=False)
+    payload = bytes(range(1, 9))
+    table = decode(make_frames([0x123], [False], [payload]), Database(messages=[message], strict=False))["M"]
+    assert table["INSIDE"].iloc[0] == 1  # Reference: byte 0 of the payload
+    assert np.isnan(table["OUTSIDE"].iloc[0])

@@ -81,8 +81,8 @@ def _place(payload: np.ndarray, signal: Signal, raw: np.ndarray, rows: np.ndarra
     if rows is not None:
         raw = raw[rows]
     for offset, shift in enumerate(layout.shifts):
-        if shift >= 64 or shift <= -8:
-            continue
+        if shift >= 64 or shift <= -8 or layout.first_byte + offset >= payload.shape[1]:
+            continue  # bits past the message end (a DBC error load_dbc warns about) are not sent
         part = raw >> np.uint64(shift) if shift >= 0 else raw << np.uint64(-shift)
         byte = (part & np.uint64(0xFF)).astype(np.uint8)
         column = layout.first_byte + offset

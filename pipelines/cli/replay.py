@@ -26,7 +26,7 @@ import pandas as pd
 
 from logtools.errors import ConfigError, LogtoolsError
 
-DEFAULT_MANOEUVRES = ("launch", "urban", "constant_accel")
+DEFAULT_MANOEUVRES = ("launch", "urban")
 """Manoeuvres replayed by default: the accelerating drives (coast-downs and cruises are calibration
 runs that never meet the gate's acceleration condition)."""
 

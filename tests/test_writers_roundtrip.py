@@ -17,6 +17,8 @@ from formats_support import (
     python_can_messages,
     rav4_frames,
 )
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from logtools.frames import Frames
@@ -149,3 +151,52 @@ def test_writer_refuses_to_overwrite_its_input(frames, tmp_path):
     with pytest.raises(FileExistsError, match="input"):
         write_frames(back, path)
     assert path.read_bytes() == before
+
+
+FD_LENGTHS = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64]
+
+
+@st.composite
+def random_frames(draw) -> Frames:
+    """Any mix of classic/FD, 11/29-bit IDs, lengths and payloads, on up to 3 buses."""
+    n = draw(st.integers(1, 40))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    is_fd = rng.random(n) < 0.4
+    is_extended = rng.random(n) < 0.4
+    frame_id = np.where(is_extended, rng.integers(0, 2**29, n), rng.integers(0, 2**11, n)).astype(np.uint32)
+    length = np.where(is_fd, rng.choice(FD_LENGTHS, n), rng.integers(0, 9, n)).astype(np.uint8)
+    data = rng.integers(0, 256, (n, 64), dtype=np.uint8)
+    data[np.arange(64)[None, :] >= length[:, None]] = 0
+    steps_us = rng.integers(0, 20_000, n)  # ties (0 µs) included
+    return Frames(
+        time_s=np.cumsum(steps_us) / 1e6,
+        bus=rng.integers(1, 4, n).astype(np.int16),
+        frame_id=frame_id,
+        is_extended=is_extended,
+        is_fd=is_fd,
+        length=length,
+        data=data,
+        start_time=1.6e9 + draw(st.integers(0, 10**6)) / 1e3,
+    )
+
+
+@pytest.mark.parametrize("kind", FORMATS)
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frames=random_frames())
+def test_round_trip_random_frames(kind, frames, tmp_path):
+    suffix, resolution, _ = FORMATS[kind]
+    if kind == "asc":  # a 0-byte CANFD line is a remote frame in ASC (python-can's reading too)
+        frames = frames.take(~(frames.is_fd & (frames.length == 0)))
+        if len(frames) == 0:
+            return
+    path = write_frames(frames, tmp_path / f"random{suffix}")
+    back = read_frames(path)
+    if kind == "candump":
+        names = back.metadata["bus_names"]
+        back.bus = np.array([int(names[b][3:]) for b in back.bus.tolist()], np.int16)
+        # candump states only absolute times: its log starts at the first frame.
+        assert back.start_time == pytest.approx(frames.start_time + frames.time_s[0], abs=1e-6)
+        back.time_s = back.time_s + frames.time_s[0]
+    # Times exact to half the resolution: they are whole microseconds.
+    assert_same_frames(back, frames, time_tolerance_s=resolution / 2)

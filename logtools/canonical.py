@@ -34,7 +34,7 @@ class BackwardsTimeWarning(LogtoolsWarning):
 def resample(
     series_by_name: Mapping[str, pd.Series],
     rate_hz: float = 100.0,
-    max_gap_s: float = 0.5,
+    max_gap_s: float | Mapping[str, float] = 0.5,
     start_s: float = 0.0,
     end_s: float | None = None,
 ) -> pd.DataFrame:
@@ -48,7 +48,9 @@ def resample(
     Args:
         series_by_name: name -> Series indexed by time [s] (any order; NaN samples are ignored).
         rate_hz: output rate [Hz].
-        max_gap_s: longest gap between samples bridged [s].
+        max_gap_s: longest gap between samples bridged [s]; or a mapping signal name -> limit [s]
+            with an optional ``"default"`` entry (else 0.5 s) for the others, for signals a car
+            sends slowly (the RAV4's gear message comes at about 1 Hz).
         start_s: first output time [s].
         end_s: last output time [s] (None: the latest sample of any signal).
 
@@ -56,7 +58,9 @@ def resample(
         DataFrame indexed by ``time_s`` [s]; ``attrs["gaps"]`` lists ``{signal, start_s, end_s}``
         for every gap longer than ``max_gap_s`` (also before the first and after the last sample).
     """
-    if rate_hz <= 0 or max_gap_s <= 0:
+    limits = dict(max_gap_s) if isinstance(max_gap_s, Mapping) else {"default": float(max_gap_s)}
+    limits.setdefault("default", 0.5)
+    if rate_hz <= 0 or min(limits.values()) <= 0:
         raise ValueError(f"rate_hz and max_gap_s must be positive, got {rate_hz} and {max_gap_s}")
     cleaned: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, series in series_by_name.items():
@@ -80,6 +84,7 @@ def resample(
     columns: dict[str, np.ndarray] = {}
     gaps: list[dict] = []
     for name, (times, values) in cleaned.items():
+        limit = float(limits.get(name, limits["default"]))
         if len(times) == 0:
             columns[name] = np.full(count, np.nan)
             gaps.append({"signal": name, "start_s": float(start_s), "end_s": float(end_s)})
@@ -90,26 +95,26 @@ def resample(
         has_following = following < len(times)
         previous_time = times[np.clip(previous, 0, None)]
         following_time = times[np.clip(following, None, len(times) - 1)]
-        bridged = has_previous & has_following & (following_time - previous_time <= max_gap_s)
+        bridged = has_previous & has_following & (following_time - previous_time <= limit)
         if signal_kind(name) == "discrete":
             held = values[np.clip(previous, 0, None)]
-            after_last = has_previous & ~has_following & (grid - times[-1] <= max_gap_s)
+            after_last = has_previous & ~has_following & (grid - times[-1] <= limit)
             column = np.where(bridged | after_last, held, np.nan)
         else:
             column = np.where(bridged, np.interp(grid, times, values), np.nan)
         columns[name] = column
         step = np.diff(times)
-        for index in np.flatnonzero(step > max_gap_s):
+        for index in np.flatnonzero(step > limit):
             gaps.append({"signal": name, "start_s": float(times[index]), "end_s": float(times[index + 1])})
-        if times[0] - start_s > max_gap_s:
+        if times[0] - start_s > limit:
             gaps.insert(0, {"signal": name, "start_s": float(start_s), "end_s": float(times[0])})
-        if end_s - times[-1] > max_gap_s:
+        if end_s - times[-1] > limit:
             gaps.append({"signal": name, "start_s": float(times[-1]), "end_s": float(end_s)})
     ordered = [n for n in GLOSSARY if n in columns] + [n for n in columns if n not in GLOSSARY]
     frame = pd.DataFrame({name: columns[name] for name in ordered}, index=pd.Index(grid, name="time_s"))
     frame.attrs["gaps"] = gaps
     frame.attrs["rate_hz"] = float(rate_hz)
-    frame.attrs["max_gap_s"] = float(max_gap_s)
+    frame.attrs["max_gap_s"] = limits
     return frame
 
 
@@ -178,7 +183,7 @@ def canonical_from_frames(
     dbc: Database | str | Path,
     signal_map: SignalMap | str | Path,
     rate_hz: float = 100.0,
-    max_gap_s: float = 0.5,
+    max_gap_s: float | Mapping[str, float] = 0.5,
     required: Iterable[str] = (),
     on_backwards: str = "error",
 ) -> pd.DataFrame:
@@ -270,7 +275,7 @@ def read_log(
     dbc: Database | str | Path | None = None,
     signal_map: SignalMap | str | Path | None = None,
     rate_hz: float = 100.0,
-    max_gap_s: float = 0.5,
+    max_gap_s: float | Mapping[str, float] = 0.5,
     required: Iterable[str] = (),
     on_backwards: str = "error",
     **reader_options,
@@ -283,7 +288,7 @@ def read_log(
         dbc: the vehicle's DBC (path or loaded database).
         signal_map: the signal map (path or :class:`SignalMap`).
         rate_hz: output rate [Hz].
-        max_gap_s: longest gap bridged by interpolation or hold [s].
+        max_gap_s: longest gap bridged by interpolation or hold [s], or per signal (see :func:`resample`).
         required: canonical signals that must be present.
         on_backwards: timestamps jumping backwards: ``"error"`` or ``"sort"`` (with a warning).
         reader_options: passed to ``logtools.read_frames`` (``allow_truncated``, ``duplicates``).

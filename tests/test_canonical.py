@@ -115,6 +115,10 @@ def test_rav4_canonical_matches_comma(rav4_frames):
     gear_gap = frame.attrs["gaps"][1]
     assert gear_gap["end_s"] - gear_gap["start_s"] > 0.5
     assert frame.loc[(grid > gear_gap["start_s"]) & (grid < gear_gap["end_s"]), "gear"].isna().all()
+    # a per-signal limit for the slow message bridges it (and only it)
+    slow = canonical_from_frames(frames, dbc, signal_map, rate_hz=50.0, max_gap_s={"gear": 1.5, "default": 0.5})
+    assert [gap for gap in slow.attrs["gaps"] if gap["start_s"] > 0.0] == []
+    assert slow["gear"].iloc[int(1.0 * 50):].notna().all()
 
 
 def test_required_signal_missing_names_candidates(rav4_frames):

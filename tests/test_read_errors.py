@@ -189,3 +189,16 @@ def test_readers_never_write_their_input(tmp_path):
     # The zlib stream of a real container is untouched too (the reader decompresses a copy).
     raw = paths[0].read_bytes()
     assert zlib.decompress(raw[144 + 32 : 144 + int.from_bytes(raw[152:156], "little")])
+
+
+def test_half_written_last_asc_line(tmp_path):
+    path = tmp_path / "half.asc"
+    path.write_text(
+        "date Mon Jan 02 10:00:00.000 2023\nbase hex  timestamps absolute\n"
+        "   0.1 1  123   Rx   d 2 00 11\n   0.2 1  123   Rx   d 8 00 11 2"
+    )
+    with pytest.raises(LogFormatError, match=r"half.asc: line 4 \(byte 95\): expected as many data bytes"):
+        read_frames(path)
+    with pytest.warns(UserWarning, match="dropped the half-written last line"):
+        frames = read_frames(path, allow_truncated=True)
+    assert len(frames) == 1 and frames.metadata["truncated"]["line"] == 4

@@ -9,9 +9,12 @@ many windows has the slope m_eq = J_eq / r_eff^2 [kg], the equivalent mass of th
 Choices, each stated where it is made:
 - the logged ``engine_torque`` is T_Ein (before the engine's own inertia); it stands for T_Eout,
   so the engine's inertia is part of the fitted J_eq (as the paper's T_I also absorbs it);
-- a_x is the wheel-speed derivative (free axle); the ``m a_x r_eff`` term uses the accelerometer
-  (a_x + g sin(grade)) when logged, so that a grade does not enter T_I; its bias is a constant
-  offset that the regression's intercept absorbs, as do constant errors of the friction loss;
+- a_x is the wheel-speed derivative (free axle), as eq. 7 means it; a grade adds m g sin(grade)
+  to T_I / r_eff.  Each log's grade force is measured in its steady stretch before the ramp
+  (eq. 6 balance with the calibrated friction at the known mass, :func:`grade_reference`) and
+  subtracted, with its change during the ramp from the accelerometer minus dv/dt (differences
+  only, so the accelerometer's per-log bias cancels); a constant error left over (friction,
+  wind) is the regression's intercept;
 - the torque and acceleration signals have different delays: :func:`estimate_torque_lag` finds
   their relative lag from the cross-correlation of their time derivatives, and the torque is read
   that much later before eq. 7 is evaluated.
@@ -20,7 +23,7 @@ Choices, each stated where it is made:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -145,8 +148,11 @@ class InertiaWindow:
     Attributes:
         segment: the window. mass_kg: test mass [kg].
         acceleration_mps2: mean a_x from the wheel speeds [m/s^2].
-        inertia_force_N: mean T_I / r_eff of eq. 7 [N].
+        inertia_force_N: mean T_I / r_eff of eq. 7 [N], grade and wind subtracted when known.
         speed_mps: mean speed [m/s].
+        sample_acceleration_mps2, sample_force_N, sample_speed_step_mps: 10 Hz samples of a_x,
+            of T_I / r_eff less the force at the steady stretch before the ramp, and of the speed
+            above that stretch's (for the anchored regression); empty without a grade reference.
     """
 
     segment: Segment
@@ -154,6 +160,9 @@ class InertiaWindow:
     acceleration_mps2: float
     inertia_force_N: float
     speed_mps: float
+    sample_acceleration_mps2: np.ndarray = field(default_factory=lambda: np.array([]))
+    sample_force_N: np.ndarray = field(default_factory=lambda: np.array([]))
+    sample_speed_step_mps: np.ndarray = field(default_factory=lambda: np.array([]))
 
 
 def inertia_torque(drive_force_N: np.ndarray, total_resistance_N: np.ndarray, mass_kg: float,
@@ -164,17 +173,103 @@ def inertia_torque(drive_force_N: np.ndarray, total_resistance_N: np.ndarray, ma
         drive_force_N: T_Eout R_TC i_TM i_FD / r_eff [N].
         total_resistance_N: R_total = road load + friction loss [N].
         mass_kg: vehicle mass [kg].
-        mass_acceleration_mps2: a_x in the m a_x term [m/s^2] (the accelerometer adds the grade).
+        mass_acceleration_mps2: a_x in the m a_x term [m/s^2].
         tire_effective_radius_m: r_eff [m].
     """
     r = tire_effective_radius_m
     return (drive_force_N * r - r * total_resistance_N) - mass_kg * mass_acceleration_mps2 * r
 
 
+@dataclass(frozen=True)
+class GradeReference:
+    """Grade (and wind) force of one log, measured in steady stretches in gear (eq. 6, known mass).
+
+    Attributes:
+        speed_mps: mean speeds of the steady stretches [m/s], increasing (one or two).
+        grade_force_N: R_total of eq. 6 - road load - friction - m dv/dt there [N]: m g sin(grade)
+            plus the wind's share of aero drag, C (2 v w + w^2), which is linear in v.
+        accelerometer_offset_mps2: mean(accelerometer - dv/dt) there [m/s^2] (grade plus bias;
+            later differences from it track grade changes, free of the bias).
+        n_samples: samples of the stretches.
+    """
+
+    speed_mps: tuple[float, ...]
+    grade_force_N: tuple[float, ...]
+    accelerometer_offset_mps2: tuple[float, ...]
+    n_samples: int = 1
+
+    def force(self, speed_mps: np.ndarray) -> np.ndarray:
+        """Grade + wind force at the given speeds [N], linear between the stretches, extrapolated."""
+        return self._linear(speed_mps, self.grade_force_N)
+
+    def offset(self, speed_mps: np.ndarray) -> np.ndarray:
+        return self._linear(speed_mps, self.accelerometer_offset_mps2)
+
+    def _linear(self, speed_mps: np.ndarray, values: tuple[float, ...]) -> np.ndarray:
+        speed = np.asarray(speed_mps, dtype=float)
+        if len(self.speed_mps) == 1:
+            return np.full_like(speed, values[0])
+        (v0, v1), (f0, f1) = self.speed_mps, values
+        return f0 + (f1 - f0) * (speed - v0) / (v1 - v0)
+
+
+def grade_reference(frame: pd.DataFrame, sheet: VehicleDataSheet, friction: FrictionCalibration, mass_kg: float,
+                    gear: int, criteria: SegmentCriteria | None = None, min_duration_s: float = 1.0,
+                    min_speed_step_mps: float = 2.0) -> GradeReference | None:
+    """Grade and wind force from the steady stretches in ``gear`` of the same log (before and after a ramp).
+
+    In steady motion eq. 6 with the calibrated friction gives R_total - F_RL(v, m) - F_fric(v)
+    - m dv/dt = m g sin(grade) + C (2 v w + w^2) [N]: the grade without the accelerometer's bias,
+    plus the head wind w's drag.  With a steady stretch at the start and one at the end of the
+    ramp (speeds at least ``min_speed_step_mps`` apart) the force is interpolated linearly in
+    speed, which is exact for the wind term; with one, it is held.  None without a steady
+    stretch of ``min_duration_s`` [s] in that gear.
+    """
+    from dataclasses import replace
+
+    from calib.segments import find_cruises
+
+    criteria = criteria or SegmentCriteria()
+    steady = replace(criteria, cruise_min_duration_s=min_duration_s)
+    try:
+        cruises, _ = find_cruises(frame, sheet, "log", steady)
+    except CalibrationError:
+        return None
+    cruises = sorted((c for c in cruises if c.gear == gear), key=lambda c: c.mean_speed_mps)
+    if not cruises:
+        return None
+    chosen = [cruises[0]]
+    if cruises[-1].mean_speed_mps - cruises[0].mean_speed_mps >= min_speed_step_mps:
+        chosen.append(cruises[-1])
+    time = np.asarray(frame.index, dtype=float)
+    dt = sample_interval(frame)
+    speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
+    drive = wheel_drive_force(frame, sheet, gear, 0.0, friction.engine_torque_gain)
+    resistance = friction.total_resistance(gear, np.nan_to_num(speed), mass_kg)
+    balance = drive - resistance - mass_kg * acceleration
+    accelerometer = frame["longitudinal_acceleration"].to_numpy(dtype=float) \
+        if "longitudinal_acceleration" in frame.columns else np.full(time.size, np.nan)
+    speeds, forces, offsets, count = [], [], [], 0
+    for cruise in chosen:
+        inside = (time >= cruise.start_s) & (time <= cruise.end_s)
+        speeds.append(float(np.nanmean(speed[inside])))
+        forces.append(float(np.nanmean(balance[inside])))
+        offsets.append(float(np.nanmean(accelerometer[inside] - acceleration[inside]))
+                       if np.any(np.isfinite(accelerometer[inside])) else float("nan"))
+        count += int(inside.sum())
+    return GradeReference(tuple(speeds), tuple(forces), tuple(offsets), count)
+
+
 def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
-                   mass_kg: float, torque_lag_s: float = 0.0, use_accelerometer: bool = False,
+                   mass_kg: float, torque_lag_s: float = 0.0, grade: GradeReference | None = None,
                    criteria: SegmentCriteria | None = None) -> InertiaWindow:
-    """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window."""
+    """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window.
+
+    a_x is the free-axle wheel-speed derivative.  With a ``grade`` reference from the same log,
+    its grade and wind force at each sample's speed is subtracted, updated by the change of
+    (accelerometer - dv/dt) from the reference (so the accelerometer's bias cancels) when that
+    change exceeds the accelerometer's noise.
+    """
     criteria = criteria or SegmentCriteria()
     time = np.asarray(frame.index, dtype=float)
     dt = sample_interval(frame)
@@ -182,17 +277,29 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
     drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s, friction.engine_torque_gain)
     resistance = friction.total_resistance(segment.gear, np.nan_to_num(speed), mass_kg)
-    mass_acceleration = acceleration
-    if use_accelerometer and "longitudinal_acceleration" in frame.columns:
-        accelerometer = frame["longitudinal_acceleration"].to_numpy(dtype=float)
-        if np.isfinite(accelerometer[inside]).mean() > 0.8:
-            mass_acceleration = accelerometer
-    torque = inertia_torque(drive, resistance, mass_kg, mass_acceleration, sheet.tire_effective_radius_m)
+    torque = inertia_torque(drive, resistance, mass_kg, acceleration, sheet.tire_effective_radius_m)
     ok = inside & np.isfinite(torque) & np.isfinite(acceleration)
     if ok.sum() < 10:
         raise CalibrationError(f"{segment.source}: window {segment.start_s:.1f} s has no valid samples")
-    return InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])),
-                         float(np.mean(torque[ok])) / sheet.tire_effective_radius_m, float(np.mean(speed[ok])))
+    force = float(np.mean(torque[ok])) / sheet.tire_effective_radius_m
+    samples: tuple[np.ndarray, ...] = ()
+    if grade is not None:
+        step = max(1, round(0.1 / dt))
+        picked = np.flatnonzero(ok)[::step]
+        samples = (acceleration[picked], torque[picked] / sheet.tire_effective_radius_m - grade.grade_force_N[0],
+                   speed[picked] - grade.speed_mps[0])
+        force -= float(np.mean(grade.force(speed[ok])))
+        offsets = grade.offset(speed[ok])
+        if np.all(np.isfinite(offsets)):
+            difference = frame["longitudinal_acceleration"].to_numpy(dtype=float)[ok] - acceleration[ok]
+            change = float(np.nanmean(difference - offsets))
+            # Only a change beyond the accelerometer's noise is a grade change (3 standard errors
+            # of the two means); below it the term would add noise, not information.
+            noise = float(np.nanstd(np.diff(difference))) / np.sqrt(2.0)
+            if abs(change) > 3.0 * noise * np.sqrt(1.0 / ok.sum() + 1.0 / grade.n_samples):
+                force -= mass_kg * change
+    return InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])), force, float(np.mean(speed[ok])),
+                         *samples)
 
 
 # --------------------------------------------------------------------------- regression
@@ -208,6 +315,8 @@ class InertiaRegression:
         through_origin: True when the windows did not spread enough in a_x for an intercept.
         curvature_effect: size of the quadratic term at the largest a_x relative to the linear
             prediction there [1] (a significant but tiny curvature is no reason to worry).
+        method: ``anchored`` (per-sample, grade and wind per run, :func:`regress_inertia_anchored`)
+            or ``window means`` (window means with a common intercept).
     """
 
     gear: int
@@ -222,6 +331,57 @@ class InertiaRegression:
     duration_s: float
     through_origin: bool
     curvature_effect: float = 0.0
+    method: str = "window means"
+
+
+def regress_inertia_anchored(windows: Sequence[InertiaWindow], gear: int) -> InertiaRegression:
+    """Eq. 7 regression anchored at each run's steady start, with a head-wind term per run.
+
+    For the 10 Hz samples of run w:  T_I / r_eff - F_ref,w = m_eq a_x + k_w (v - v_ref,w), where
+    F_ref,w is the run's grade and wind force measured in its steady stretch at v_ref,w before the
+    ramp (:func:`grade_reference`) and k_w = 2 C w_w [N/(m/s)] takes the run's head wind w_w
+    (aero drag C (v + w)^2 grows by 2 C w per m/s); a_x is nearly constant within a run while v
+    sweeps the ramp, so k_w comes from the within-run drift and m_eq from the differences between
+    runs.  The standard error is the jackknife over runs (samples of one run are correlated).
+    """
+    count = len(windows)
+    rows = []
+    for index, window in enumerate(windows):
+        block = np.zeros((window.sample_acceleration_mps2.size, count + 1))
+        block[:, 0] = window.sample_acceleration_mps2
+        block[:, 1 + index] = window.sample_speed_step_mps
+        rows.append(block)
+    design = np.concatenate(rows)
+    target = np.concatenate([w.sample_force_N for w in windows])
+    good = np.all(np.isfinite(design), axis=1) & np.isfinite(target)
+
+    def solve(mask: np.ndarray) -> np.ndarray:
+        used = design[mask]
+        columns = np.flatnonzero(np.any(used != 0.0, axis=0))
+        out = np.full(design.shape[1], np.nan)
+        out[columns] = np.linalg.lstsq(used[:, columns], target[mask], rcond=None)[0]
+        return out
+
+    coefficients = solve(good)
+    owner = np.concatenate([np.full(w.sample_force_N.size, i) for i, w in enumerate(windows)])
+    if count >= 3:
+        jack = np.array([solve(good & (owner != i))[0] for i in range(count)])
+        std = float(np.sqrt((count - 1) / count * np.sum((jack - jack.mean()) ** 2)))
+    else:
+        residual = target[good] - design[good] @ np.nan_to_num(coefficients)
+        per_second = 10.0  # 10 Hz samples, correlated over about a second
+        dof = max(int(good.sum()) - design.shape[1], 1)
+        covariance = residual @ residual / dof * np.linalg.pinv(design[good].T @ design[good])
+        std = float(np.sqrt(covariance[0, 0] * per_second))
+    prediction = design[good] @ np.nan_to_num(coefficients)
+    total = float(np.sum((target[good] - target[good].mean()) ** 2))
+    r_squared = 1.0 - float(np.sum((target[good] - prediction) ** 2)) / total if total > 0 else float("nan")
+    # Window points for plots and the linearity check: mean a_x and mean force less the wind term.
+    x = np.array([w.acceleration_mps2 for w in windows])
+    y = np.array([float(np.mean(w.sample_force_N - np.nan_to_num(coefficients[1 + i]) * w.sample_speed_step_mps))
+                  for i, w in enumerate(windows)])
+    return InertiaRegression(gear, float(coefficients[0]), std, 0.0, r_squared, float("nan"), x, y, count,
+                             float(sum(w.segment.duration_s for w in windows)), False, 0.0, "anchored")
 
 
 def regress_inertia(windows: Sequence[InertiaWindow], gear: int, min_windows: int = 3,
@@ -286,7 +446,7 @@ class InertiaResult:
 def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, friction: FrictionCalibration,
                       mass_kg: float | None = None, criteria: SegmentCriteria | None = None,
                       gears: Sequence[int] | None = None, torque_lag_s: float | None = None,
-                      use_accelerometer: bool = False, sources: Sequence[SourceFile] = (),
+                      correct_grade: bool = True, anchored: bool = True, sources: Sequence[SourceFile] = (),
                       min_windows: int = 3) -> InertiaResult:
     """Lag estimate, constant-acceleration windows and the eq. 7 regression per gear.
 
@@ -295,6 +455,9 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         friction: the ``calib friction`` result (R_total of eq. 6 per gear and speed).
         gears: gears that must be calibrated (default: those with friction and windows).
         torque_lag_s: a known lag [s]; None estimates it.
+        correct_grade: subtract each log's grade force, measured in its steady stretch before the
+            ramp (:func:`grade_reference`); otherwise a grade that differs between runs biases m_eq.
+        anchored: with grade references, use :func:`regress_inertia_anchored` (wind per run).
     """
     criteria = criteria or SegmentCriteria()
     if mass_kg is not None:
@@ -305,6 +468,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
     calibrated_friction = {g.gear for g in friction.gears}
     windows: list[InertiaWindow] = []
     rejected: list = []
+    references: dict = {}
     for log in logs:
         found, rejects = find_constant_accelerations(log.frame, sheet, log.source, criteria, gears)
         rejected += rejects
@@ -313,8 +477,14 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                 rejected.append(RejectedSegment("constant_accel", log.source, segment.start_s, segment.end_s,
                                                 f"gear {segment.gear} has no friction calibration"))
                 continue
+            key = (id(log), segment.gear)
+            if key not in references:
+                references[key] = grade_reference(log.frame, sheet, friction, log.mass_kg, segment.gear, criteria) \
+                    if correct_grade else None
+                if correct_grade and references[key] is None:
+                    notes.append(f"{log.source}: no steady stretch in gear {segment.gear}; grade not corrected")
             windows.append(measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s,
-                                          use_accelerometer, criteria))
+                                          references[key], criteria))
     wanted = sorted(set(gears) if gears is not None else {w.segment.gear for w in windows})
     if not windows:
         raise CalibrationError(f"no constant-acceleration window in {len(logs)} log(s) "
@@ -326,7 +496,10 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         if not in_gear:
             missing.append(gear)
             continue
-        regression = regress_inertia(in_gear, gear, min_windows)
+        if anchored and all(w.sample_force_N.size >= 10 for w in in_gear) and len(in_gear) >= 2:
+            regression = regress_inertia_anchored(in_gear, gear)
+        else:
+            regression = regress_inertia(in_gear, gear, min_windows)
         if regression.through_origin:
             notes.append(f"gear {gear}: {regression.n_windows} window(s) with a_x spread "
                          f"{np.ptp(regression.acceleration_mps2):.2f} m/s^2: slope through the origin "

@@ -1,0 +1,213 @@
+"""What ``calib friction`` and ``calib inertia`` share: finding the inputs, reading them, writing TOML.
+
+Inputs (``LOG...``): log files, folders (every log file in them, or their manifest.csv when they
+hold one) and manifest.csv files (columns ``log, manoeuvre, extra_load_kg, true_mass_kg, truth,
+seed``; paths relative to the manifest).  The DBC and signal map default to ``vehicle.dbc`` and
+``signal_map.toml`` beside the vehicle file, else beside the (first) log or manifest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from calib.errors import CalibrationError
+from calib.friction import LogInput
+from calib.results import SourceFile
+from calib.segments import RejectedSegment, Segment
+from calib.vehicle import VehicleDataSheet
+from logtools.errors import ConfigError
+
+LOG_SUFFIXES = (".log", ".asc", ".blf", ".mf4", ".mcap")
+PROGRESS_THRESHOLD = 5  # more logs than this get a progress bar
+
+
+@dataclass(frozen=True)
+class InputLog:
+    """A log to read: its path, the manifest row it came from (if any)."""
+
+    path: Path
+    row: dict[str, str] | None = None
+
+    @property
+    def manoeuvre(self) -> str:
+        return (self.row or {}).get("manoeuvre", "") or ""
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", nargs="+", type=Path, metavar="LOG",
+                        help="log files (.log .asc .blf .mf4 .mcap), folders of them, or manifest.csv files")
+    parser.add_argument("--vehicle", type=Path, required=True, help="vehicle data sheet TOML")
+    parser.add_argument("--dbc", type=Path, help="DBC (default: vehicle.dbc beside --vehicle, else beside the logs)")
+    parser.add_argument("--signal-map", type=Path,
+                        help="signal map TOML (default: signal_map.toml beside --vehicle, else beside the logs)")
+    parser.add_argument("--mass", type=float, metavar="KG",
+                        help="test mass of every log [kg] (default: the manifest's true_mass_kg, else the data "
+                             "sheet's nominal mass plus the manifest's extra_load_kg)")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="resampling rate of the logs [Hz]")
+    parser.add_argument("--all-manoeuvres", action="store_true",
+                        help="with a manifest, search every log, not only the calibration manoeuvres")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="output TOML")
+    parser.add_argument("--force", action="store_true", help="replace an existing output")
+    parser.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
+    parser.add_argument("--plot", type=Path, metavar="DIR", help="write the figures (PNG) into DIR")
+
+
+def read_manifest_rows(path: Path) -> list[dict[str, str]]:
+    """Rows of a manifest CSV; a missing ``log`` column or an empty log cell names file and line."""
+    with open(path, newline="", encoding="utf-8") as stream:
+        reader = csv.DictReader(stream)
+        if reader.fieldnames is None or "log" not in reader.fieldnames:
+            raise ConfigError(f"{path}: not a manifest (needs a 'log' column; columns: "
+                              f"{', '.join(reader.fieldnames or [])})")
+        rows = []
+        for line, row in enumerate(reader, start=2):
+            if not (row.get("log") or "").strip():
+                raise ConfigError(f"{path}:{line}: empty 'log' cell")
+            for key in ("extra_load_kg", "true_mass_kg"):
+                value = (row.get(key) or "").strip()
+                if value:
+                    try:
+                        float(value)
+                    except ValueError:
+                        raise ConfigError(f"{path}:{line}: {key} is {value!r}, expected a number [kg]") from None
+            rows.append({key: (value or "").strip() for key, value in row.items() if key is not None})
+    return rows
+
+
+def collect_inputs(paths: Sequence[Path], manoeuvres: Iterable[str] | None) -> list[InputLog]:
+    """Expand LOG arguments into logs; with a manifest, keep only ``manoeuvres`` (None: all)."""
+    wanted = None if manoeuvres is None else set(manoeuvres)
+    out: list[InputLog] = []
+    for path in paths:
+        if not path.exists():
+            raise FileNotFoundError(2, "No such file or directory", str(path))
+        manifest = path if path.is_file() and path.suffix.lower() == ".csv" else \
+            (path / "manifest.csv" if path.is_dir() and (path / "manifest.csv").is_file() else None)
+        if manifest is not None:
+            rows = read_manifest_rows(manifest)
+            missing = [row["log"] for row in rows if not (manifest.parent / row["log"]).is_file()]
+            if missing:
+                raise FileNotFoundError(2, f"manifest names missing log(s): {', '.join(missing[:5])}"
+                                           + (" ..." if len(missing) > 5 else ""), str(manifest))
+            for row in rows:
+                if wanted is None or row.get("manoeuvre", "") in wanted:
+                    out.append(InputLog(manifest.parent / row["log"], row))
+        elif path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.suffix.lower() in LOG_SUFFIXES)
+            if not found:
+                raise CalibrationError(f"{path}: no log files ({', '.join(LOG_SUFFIXES)}) and no manifest.csv")
+            out += [InputLog(p) for p in found]
+        elif path.suffix.lower() in LOG_SUFFIXES:
+            out.append(InputLog(path))
+        else:
+            raise CalibrationError(f"{path}: not a log ({', '.join(LOG_SUFFIXES)}), folder or manifest.csv")
+    if not out:
+        raise CalibrationError("no logs to read" + (f" (manifest rows with manoeuvre in {sorted(wanted)})"
+                                                    if wanted else ""))
+    return out
+
+
+def find_beside(name: str, explicit: Path | None, vehicle: Path, inputs: Sequence[Path]) -> Path | None:
+    """``explicit`` if given, else ``name`` beside the vehicle file, else beside the first input."""
+    if explicit is not None:
+        if not explicit.is_file():
+            raise FileNotFoundError(2, "No such file or directory", str(explicit))
+        return explicit
+    candidates = [vehicle.parent / name] + [(p if p.is_dir() else p.parent) / name for p in inputs]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def load_vehicle(path: Path) -> VehicleDataSheet:
+    from logtools.io import read_toml
+
+    return VehicleDataSheet.from_dict(read_toml(path), source=str(path))
+
+
+def test_mass(log: InputLog, sheet: VehicleDataSheet, override: float | None) -> float:
+    """Test mass [kg]: --mass, else the manifest's weighed true_mass_kg, else nominal + extra load."""
+    if override is not None:
+        return float(override)
+    row = log.row or {}
+    if row.get("true_mass_kg"):
+        return float(row["true_mass_kg"])
+    return sheet.nominal_mass_kg + (float(row["extra_load_kg"]) if row.get("extra_load_kg") else 0.0)
+
+
+def read_logs(logs: Sequence[InputLog], sheet: VehicleDataSheet, args: argparse.Namespace) -> list[LogInput]:
+    """Read every log through logtools into canonical frames, with a progress bar for many logs."""
+    import logtools
+
+    dbc_path = find_beside("vehicle.dbc", args.dbc, args.vehicle, args.logs)
+    map_path = find_beside("signal_map.toml", args.signal_map, args.vehicle, args.logs)
+    needs_dbc = [log.path for log in logs if log.path.suffix.lower() != ".mcap"]
+    if needs_dbc and (dbc_path is None or map_path is None):
+        missing = [what for what, found in (("vehicle.dbc (--dbc)", dbc_path), ("signal_map.toml (--signal-map)",
+                                                                               map_path)) if found is None]
+        raise ConfigError(f"{needs_dbc[0]}: reading CAN frames needs {' and '.join(missing)}; looked beside "
+                          f"{args.vehicle} and beside the logs")
+    dbc = logtools.load_dbc(dbc_path) if dbc_path is not None else None
+    signal_map = logtools.load_signal_map(map_path) if map_path is not None else None
+    iterator: Iterable[InputLog] = logs
+    if len(logs) > PROGRESS_THRESHOLD:
+        from tqdm import tqdm
+
+        iterator = tqdm(logs, desc="reading logs", unit="log", file=sys.stderr, disable=None)
+    out = []
+    for log in iterator:
+        frame = logtools.read_log(log.path, dbc=dbc, signal_map=signal_map, rate_hz=args.rate_hz)
+        out.append(LogInput(frame, str(log.path), test_mass(log, sheet, args.mass)))
+    return out
+
+
+def source_files(logs: Sequence[InputLog]) -> tuple[SourceFile, ...]:
+    from logtools.io import sha256_file
+
+    return tuple(SourceFile(str(log.path), sha256_file(log.path)) for log in logs)
+
+
+def segment_table(segments: Sequence[Segment]) -> list[dict[str, Any]]:
+    return [{"kind": s.kind, "source": s.source, "start_s": round(s.start_s, 3), "end_s": round(s.end_s, 3),
+             "gear": s.gear, "direction": s.direction, "mean_speed_mps": round(s.mean_speed_mps, 3)}
+            for s in segments]
+
+
+def rejected_table(rejected: Sequence[RejectedSegment]) -> list[dict[str, Any]]:
+    return [{"kind": r.kind, "source": r.source, "start_s": round(r.start_s, 3), "end_s": round(r.end_s, 3),
+             "reason": r.reason} for r in rejected]
+
+
+def header(title: str, units: Sequence[str], sources: Sequence[SourceFile], counts: Sequence[str]) -> str:
+    lines = [title, "", "Units: " + "; ".join(units), "", "Inputs (SHA-256):"]
+    lines += [f"  {source.sha256}  {source.path}" for source in sources]
+    lines += ["", "Segments:"] + [f"  {line}" for line in counts]
+    return "\n".join(lines)
+
+
+def print_json(data: Any) -> None:
+    json.dump(data, sys.stdout, indent=2, allow_nan=True, default=float)
+    sys.stdout.write("\n")
+
+
+def save_figures(figures: dict[str, Any], folder: Path, force: bool) -> list[Path]:
+    """Write each matplotlib Figure as ``folder/<name>.png`` atomically."""
+    import matplotlib.pyplot as plt
+
+    from logtools.io import atomic_write, check_output_path
+
+    written = []
+    for name, figure in figures.items():
+        target = check_output_path(folder / f"{name}.png", force)
+        atomic_write(target, lambda stream, fig=figure: fig.savefig(stream, format="png", dpi=110))
+        plt.close(figure)
+        written.append(target)
+    return written

@@ -1,0 +1,123 @@
+"""``calib friction``: road load from coast-downs (SAE J2263) and friction loss per gear (eq. 6).
+
+    calib friction LOG... --vehicle VEHICLE.toml -o friction.toml [--json] [--plot DIR] [--force]
+
+LOG: log files, folders or manifest.csv (with a manifest, only its ``coastdown`` and ``cruise``
+rows are read unless ``--all-manoeuvres``).  The DBC and signal map default to ``vehicle.dbc`` and
+``signal_map.toml`` beside the vehicle file, else beside the logs.  Writes friction.toml
+(``FrictionCalibration``, units and input hashes in its header); prints what was used and
+rejected, or with ``--json`` the road load and a list of {gear, speed_mps, force_N, std_N}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from calib.cli import _common
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "friction", help="road load (coast-down) and powertrain friction loss per gear (eq. 6)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common.add_common_arguments(parser)
+    parser.add_argument("--gears", type=lambda text: [int(g) for g in text.split(",")], metavar="G,G,...",
+                        help="gears that must be calibrated (error if a cruise is missing)")
+    parser.add_argument("--rotating-mass-factor", type=float, default=None, metavar="F",
+                        help="rotating mass in neutral / vehicle mass (default 0.015: wheels, brake discs, "
+                             "half shafts, final drive)")
+    parser.add_argument("--torque-gain", default="auto", metavar="auto|none|G",
+                        help="logged/true engine torque: 'auto' estimates it from the converter's K-factor "
+                             "(applied when well determined), 'none' takes the signal as true, or a number")
+    parser.set_defaults(func=_do_friction)
+
+
+def _torque_gain(text: str) -> float | None:
+    if text == "auto":
+        return None
+    if text == "none":
+        return 1.0
+    try:
+        return float(text)
+    except ValueError:
+        from logtools.errors import ConfigError
+
+        raise ConfigError(f"--torque-gain is {text!r}, expected auto, none or a number") from None
+
+
+def _do_friction(args: argparse.Namespace) -> int:
+    from calib.friction import DEFAULT_ROTATING_MASS_FACTOR, calibrate_friction, friction_json
+    from logtools.io import check_output_path, write_toml
+
+    gain = _torque_gain(args.torque_gain)
+    inputs = _common.collect_inputs(args.logs, None if args.all_manoeuvres else ("coastdown", "cruise"))
+    check_output_path(args.output, args.force, tuple(log.path for log in inputs) + (args.vehicle,))
+    sheet = _common.load_vehicle(args.vehicle)
+    logs = _common.read_logs(inputs, sheet, args)
+    sources = _common.source_files(inputs)
+    factor = DEFAULT_ROTATING_MASS_FACTOR if args.rotating_mass_factor is None else args.rotating_mass_factor
+    result = calibrate_friction(logs, sheet, rotating_mass_factor=factor, sources=sources, gears=args.gears,
+                                torque_gain=gain)
+    calibration = result.calibration
+    coast = [s for s in result.used if s.kind == "coastdown"]
+    cruise = [s for s in result.used if s.kind == "cruise"]
+    data = calibration.to_dict()
+    data["coastdown"] = {
+        "rotating_mass_factor": factor,
+        "per_direction": [fit.to_dict() for fit in result.coastdown.per_direction],
+        "segment": [{**row, "a_N": a, "b_N_per_mps": b} for row, a, b in zip(
+            _common.segment_table(coast), result.coastdown.segment_a_N, result.coastdown.segment_b_N_per_mps,
+            strict=True)],
+    }
+    if result.torque_gain is not None:
+        data["torque_gain"] = {"gain": result.torque_gain.gain, "std": result.torque_gain.std,
+                               "n_points": result.torque_gain.n_points, "applied": result.torque_gain.applied,
+                               "reason": result.torque_gain.reason}
+    data["cruise"] = [{**row, "friction_N": m.friction_N, "total_resistance_N": m.total_resistance_N,
+                       "road_load_N": m.road_load_N}
+                      for row, m in zip(_common.segment_table([m.segment for m in result.cruises]), result.cruises,
+                                        strict=True)]
+    data["rejected"] = _common.rejected_table(result.rejected)
+    data["notes"] = list(result.notes)
+    header = _common.header(
+        "calib friction: road load (SAE J2263 coast-down) and powertrain friction loss per gear (eq. 6)",
+        ["force N", "speed m/s", "mass kg", "a_N N", "b_N_per_mps N/(m/s)", "c_N_per_mps2 N/(m/s)^2",
+         "std = standard error", "A and B scale with mass / reference_mass_kg, C does not",
+         "engine_torque_gain = logged / true torque, already divided out"],
+        sources,
+        [f"coast-down: {len(coast)} segments, {sum(s.duration_s for s in coast):.1f} s",
+         f"cruise: {len(cruise)} segments, {sum(s.duration_s for s in cruise):.1f} s",
+         f"rejected: {len(result.rejected)} candidates (table [[rejected]])"])
+    write_toml(args.output, data, header=header)
+    if args.plot:
+        from calib import plots
+
+        _common.save_figures({"fig2_resistances": plots.resistance_figure(calibration),
+                              "coastdown_fit": plots.coastdown_figure(result)}, args.plot, args.force)
+    if args.json:
+        summary = friction_json(calibration)
+        summary["engine_torque_gain"] = calibration.engine_torque_gain
+        _common.print_json(summary)
+    else:
+        _print_summary(result, args.output)
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    return 0
+
+
+def _print_summary(result, output: Path) -> None:
+    road = result.calibration.road_load
+    print(f"road load at {road.reference_mass_kg:.0f} kg: A = {road.a_N:.1f} ± {road.a_std_N:.1f} N, "
+          f"B = {road.b_N_per_mps:.3f} ± {road.b_std_N_per_mps:.3f} N/(m/s), "
+          f"C = {road.c_N_per_mps2:.4f} ± {road.c_std_N_per_mps2:.4f} N/(m/s)^2 ({road.n_segments} coast-downs)")
+    print(f"engine torque gain: {result.calibration.engine_torque_gain:.4f}")
+    print("gear  speed [km/h]  friction [N]  std [N]  segments")
+    for detail in result.details:
+        print(f"{detail.gear:4d}  {detail.speed_mps * 3.6:12.1f}  {detail.force_N:12.1f}  {detail.std_N:7.1f}  "
+              f"{detail.n_segments:8d}  ({detail.grade_handling})")
+    for rejected in result.rejected:
+        print(f"rejected {rejected.kind} {rejected.source} {rejected.start_s:.1f}-{rejected.end_s:.1f} s: "
+              f"{rejected.reason}")
+    print(f"wrote {output}")

@@ -1,0 +1,90 @@
+"""``calib inertia``: equivalent powertrain inertia per gear from constant-acceleration runs (eq. 7).
+
+    calib inertia LOG... --vehicle VEHICLE.toml --friction friction.toml [--mass KG] -o inertia.toml
+
+LOG: log files, folders or manifest.csv (with a manifest, only its ``constant_accel`` rows unless
+``--all-manoeuvres``).  The torque lag is estimated from the logs (``--torque-lag S`` fixes it).
+Writes inertia.toml (``InertiaCalibration``, units and input hashes in its header); ``--json``
+prints a list of {gear, equivalent_mass_kg, std_kg}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from calib.cli import _common
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "inertia", help="equivalent powertrain inertia per gear (eq. 7) from constant-acceleration runs",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common.add_common_arguments(parser)
+    parser.add_argument("--friction", type=Path, required=True, help="friction calibration TOML (calib friction)")
+    parser.add_argument("--gears", type=lambda text: [int(g) for g in text.split(",")], metavar="G,G,...",
+                        help="gears to calibrate (default: every gear with windows and a friction calibration)")
+    parser.add_argument("--torque-lag", type=float, metavar="S",
+                        help="known delay of the torque signal behind the acceleration [s] (default: estimated)")
+    parser.set_defaults(func=_do_inertia)
+
+
+def _do_inertia(args: argparse.Namespace) -> int:
+    from calib.inertia import calibrate_inertia, inertia_json
+    from calib.results import FrictionCalibration
+    from logtools.io import check_output_path, read_toml, write_toml
+
+    inputs = _common.collect_inputs(args.logs, None if args.all_manoeuvres else ("constant_accel",))
+    check_output_path(args.output, args.force, tuple(log.path for log in inputs) + (args.vehicle, args.friction))
+    sheet = _common.load_vehicle(args.vehicle)
+    friction = FrictionCalibration.from_dict(read_toml(args.friction), source=str(args.friction))
+    logs = _common.read_logs(inputs, sheet, args)
+    sources = _common.source_files(inputs)
+    result = calibrate_inertia(logs, sheet, friction, mass_kg=args.mass, gears=args.gears,
+                               torque_lag_s=args.torque_lag, sources=sources)
+    calibration = result.calibration
+    data = calibration.to_dict()
+    data["regression"] = [{"gear": r.gear, "intercept_N": r.intercept_N, "curvature_t": r.curvature_t,
+                           "through_origin": r.through_origin, "acceleration_mps2": list(map(float, r.acceleration_mps2)),
+                           "inertia_force_N": list(map(float, r.inertia_force_N))} for r in result.regressions]
+    data["lag"] = {"torque_lag_s": result.lag.lag_s, "correlation": result.lag.correlation,
+                   "n_samples": result.lag.n_samples}
+    data["window"] = [{**row, "acceleration_mps2": w.acceleration_mps2, "inertia_force_N": w.inertia_force_N}
+                      for row, w in zip(_common.segment_table([w.segment for w in result.windows]), result.windows,
+                                        strict=True)]
+    data["rejected"] = _common.rejected_table(result.rejected)
+    data["notes"] = list(result.notes)
+    data["friction_source"] = str(args.friction)
+    header = _common.header(
+        "calib inertia: equivalent powertrain inertia per gear (eq. 7), as a mass at the wheels",
+        ["equivalent_mass_kg = J_eq / r_eff^2 kg", "std_kg = standard error kg", "torque_lag_s s",
+         "reference_mass_kg kg", "r_squared of T_I / r_eff on a_x", "inertia_force_N = T_I / r_eff N",
+         "acceleration m/s^2", f"engine torque divided by the friction calibration's gain "
+                               f"{friction.engine_torque_gain:.4f}"],
+        sources,
+        [f"gear {g.gear}: {g.n_windows} windows, {g.duration_s:.1f} s" for g in calibration.gears]
+        + [f"rejected: {len(result.rejected)} candidates (table [[rejected]])"])
+    write_toml(args.output, data, header=header)
+    if args.plot:
+        from calib import plots
+
+        figures = {"inertia_regression": plots.inertia_figure(result)}
+        if result.lag.lags_s.size:
+            figures["torque_lag"] = plots.lag_figure(result.lag)
+        _common.save_figures(figures, args.plot, args.force)
+    if args.json:
+        _common.print_json(inertia_json(calibration))
+    else:
+        print(f"torque lag: {calibration.torque_lag_s * 1000:+.0f} ms; reference mass {calibration.reference_mass_kg:.0f} kg")
+        print("gear  equivalent mass [kg]  std [kg]  R^2     windows")
+        for gear in calibration.gears:
+            print(f"{gear.gear:4d}  {gear.equivalent_mass_kg:20.1f}  {gear.std_kg:8.1f}  {gear.r_squared:.4f}  "
+                  f"{gear.n_windows:7d}")
+        for rejected in result.rejected:
+            print(f"rejected {rejected.kind} {rejected.source} {rejected.start_s:.1f}-{rejected.end_s:.1f} s: "
+                  f"{rejected.reason}")
+        print(f"wrote {args.output}")
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    return 0

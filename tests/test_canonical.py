@@ -210,3 +210,32 @@ def test_read_log_of_frames_needs_dbc_and_map(tmp_path):
 
     with pytest.raises(ConfigError, match=r"drive.log: reading CAN frames needs both a DBC and a signal map"):
         read_log(tmp_path / "drive.log")
+
+
+def test_resample_agrees_with_pandas_and_scipy_on_random_irregular_samples():
+    # References: pandas.merge_asof(direction="backward") for the hold of discrete signals,
+    # scipy.interpolate.interp1d (linear) for continuous ones; tolerance 1e-12.
+    from scipy.interpolate import interp1d
+
+    rng = np.random.default_rng(42)
+    steps = rng.exponential(0.02, 400)
+    steps[rng.integers(0, 400, 5)] = 0.8  # five gaps longer than max_gap_s
+    times = np.cumsum(steps)
+    gear = pd.Series(rng.integers(0, 6, 400).astype(float), index=times)
+    speed = pd.Series(rng.normal(20.0, 3.0, 400), index=times)
+    frame = resample({"gear": gear, "vehicle_speed": speed}, rate_hz=100.0, max_gap_s=0.5)
+    grid = frame.index.to_numpy()
+    held = pd.merge_asof(
+        pd.DataFrame({"t": grid}), pd.DataFrame({"t": times, "v": gear.to_numpy()}), on="t", direction="backward"
+    )["v"].to_numpy()
+    linear = interp1d(times, speed.to_numpy(), bounds_error=False)(grid)
+    in_gap = np.zeros(len(grid), bool)
+    for start, end in zip(times[:-1][np.diff(times) > 0.5], times[1:][np.diff(times) > 0.5], strict=True):
+        in_gap |= (grid > start) & (grid < end)
+    ours_gear = frame["gear"].to_numpy()
+    ours_speed = frame["vehicle_speed"].to_numpy()
+    defined = ~in_gap & (grid >= times[0])
+    np.testing.assert_array_equal(ours_gear[defined], held[defined])
+    assert np.isnan(ours_gear[in_gap]).all() and np.isnan(ours_speed[in_gap]).all()
+    np.testing.assert_allclose(ours_speed[defined & (grid <= times[-1])], linear[defined & (grid <= times[-1])], atol=1e-12)
+    assert len([g for g in frame.attrs["gaps"] if g["signal"] == "gear"]) == int(np.sum(np.diff(times) > 0.5)) + (times[0] > 0.5)

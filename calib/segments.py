@@ -187,8 +187,11 @@ def wheel_speed(frame: pd.DataFrame, which: Literal["all", "free"], sheet: Vehic
         names = list(WHEEL_SPEED_SIGNALS)
     names = [name for name in names if name in frame.columns]
     if names:
-        return np.nanmean(frame[names].to_numpy(dtype=float), axis=1) if len(names) > 1 else \
-            frame[names[0]].to_numpy(dtype=float)
+        values = frame[names].to_numpy(dtype=float)
+        finite = np.isfinite(values)
+        count = finite.sum(axis=1)
+        # Mean of the wheels that report (NaN where none does, without nanmean's warning).
+        return np.where(count > 0, np.where(finite, values, 0.0).sum(axis=1) / np.maximum(count, 1), np.nan)
     if "vehicle_speed" in frame.columns:
         return frame["vehicle_speed"].to_numpy(dtype=float)
     raise CalibrationError("no wheel speeds and no vehicle_speed in the log")

@@ -53,7 +53,7 @@ def _do_friction(args: argparse.Namespace) -> int:
 
     gain = _torque_gain(args.torque_gain)
     inputs = _common.collect_inputs(args.logs, None if args.all_manoeuvres else ("coastdown", "cruise"))
-    check_output_path(args.output, args.force, tuple(log.path for log in inputs) + (args.vehicle,))
+    check_output_path(args.output, args.force, (*(log.path for log in inputs), args.vehicle))
     sheet = _common.load_vehicle(args.vehicle)
     logs = _common.read_logs(inputs, sheet, args)
     sources = _common.source_files(inputs)

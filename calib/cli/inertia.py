@@ -36,7 +36,7 @@ def _do_inertia(args: argparse.Namespace) -> int:
     from logtools.io import check_output_path, read_toml, write_toml
 
     inputs = _common.collect_inputs(args.logs, None if args.all_manoeuvres else ("constant_accel",))
-    check_output_path(args.output, args.force, tuple(log.path for log in inputs) + (args.vehicle, args.friction))
+    check_output_path(args.output, args.force, (*(log.path for log in inputs), args.vehicle, args.friction))
     sheet = _common.load_vehicle(args.vehicle)
     friction = FrictionCalibration.from_dict(read_toml(args.friction), source=str(args.friction))
     logs = _common.read_logs(inputs, sheet, args)

@@ -11,8 +11,12 @@ Never read by the pipeline; only tests and the accuracy report compare with it.
 - Inertia per gear: *measured* on noise-free internal signals of simulated constant-acceleration
   runs at the reference mass (three accelerations per gear, flat, no wind): the slope of the
   regression of ``T_Ein R_TC(SR) i / r - R_total(v) - m a`` on the true ``a``, i.e. exactly eq. 7
-  of the paper as a mass ``m_eq = J_eq / r^2``.  It includes the rotating parts, the engine's
-  acceleration through the converter and the part of the mesh loss that grows with torque.
+  of the paper as a mass ``m_eq = J_eq / r^2``, with its intercept.  It includes the rotating
+  parts, the engine's acceleration through the converter and the part of the mesh loss that grows
+  with torque.  With T_Ein (what a log carries) the engine's own acceleration J_E domega_E/dt is not
+  proportional to a_x while the converter slips, which shows up as an intercept (about 140 N in
+  gear 1); the same regression with the true T_Eout of eq. 1 is given as
+  ``equivalent_mass_engine_out_kg`` / ``intercept_engine_out_N`` for reference.
 """
 
 from __future__ import annotations
@@ -160,6 +164,7 @@ def inertia_truth(vehicle: TrueVehicle) -> dict[str, dict[str, float]]:
     for gear, (v0, v1) in CONSTANT_ACCEL_SPEEDS_KMH.items():
         accelerations: list[np.ndarray] = []
         residuals: list[np.ndarray] = []
+        residuals_out: list[np.ndarray] = []
         for rate in CONSTANT_ACCEL_RATES_MPS2[gear]:
             run = manoeuvres.constant_acceleration(gear, rate, v0 / 3.6, v1 / 3.6)
             states = run_plant(vehicle, run, mass, record_every=10)
@@ -172,12 +177,18 @@ def inertia_truth(vehicle: TrueVehicle) -> dict[str, dict[str, float]]:
             resistance = road_law(vehicle, v, mass) + friction_force_truth(vehicle, gear, v)
             accelerations.append(s["acceleration_mps2"].to_numpy())
             residuals.append(traction.to_numpy() - resistance - mass * s["acceleration_mps2"].to_numpy())
+            # eq. 1: T_Eout = T_Ein - J_E domega_E/dt, with the true J_E (not observable in a log)
+            engine_accel = np.gradient(states["engine_speed_rad_s"].to_numpy(), states["time_s"].to_numpy())[window]
+            engine_inertia_force = (vehicle.engine.inertia_kg_m2 * engine_accel * sheet.torque_ratio(s["speed_ratio"])
+                                    * vehicle.overall_ratio(gear) / r)
+            residuals_out.append(residuals[-1] - engine_inertia_force)
         a = np.concatenate(accelerations)
-        y = np.concatenate(residuals)
-        slope, intercept = np.polyfit(a, y, 1)
-        rotating = _rigid_equivalent_mass(vehicle, gear)
+        slope, intercept = np.polyfit(a, np.concatenate(residuals), 1)
+        slope_out, intercept_out = np.polyfit(a, np.concatenate(residuals_out), 1)
         out[str(gear)] = {"equivalent_mass_kg": float(slope), "intercept_N": float(intercept),
-                          "rigid_rotating_mass_kg": rotating}
+                          "equivalent_mass_engine_out_kg": float(slope_out),
+                          "intercept_engine_out_N": float(intercept_out),
+                          "rigid_rotating_mass_kg": _rigid_equivalent_mass(vehicle, gear)}
     return out
 
 

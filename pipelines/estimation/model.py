@@ -144,9 +144,17 @@ def shift_signal(values: np.ndarray, sample_rate_hz: float, lag_s: float) -> np.
     return out
 
 
-def vehicle_speed_signal(df: pd.DataFrame) -> np.ndarray:
-    """Speed over ground [m/s]: mean of the wheel speeds where present, else ``vehicle_speed``."""
-    wheels = [name for name in WHEEL_SPEED_SIGNALS if name in df.columns]
+def vehicle_speed_signal(df: pd.DataFrame, driven_axle: str | None = None) -> np.ndarray:
+    """Speed over ground [m/s]: mean of the non-driven axle's wheel speeds (they roll without traction
+    slip), else of all wheel speeds present, else ``vehicle_speed``.
+
+    Args:
+        df: canonical signals. driven_axle: ``front`` or ``rear`` (the data sheet's), None: all wheels.
+    """
+    free = {"front": "_rear_", "rear": "_front_"}.get(driven_axle or "", "")
+    wheels = [name for name in WHEEL_SPEED_SIGNALS if name in df.columns and free in name]
+    if not wheels:
+        wheels = [name for name in WHEEL_SPEED_SIGNALS if name in df.columns]
     if wheels:
         speed = df[wheels].to_numpy(dtype=float).mean(axis=1)
         if "vehicle_speed" in df.columns:
@@ -222,7 +230,7 @@ def build_regression(
         sample_rate_hz = 100.0
     cutoff = options.filter_cutoff_hz
 
-    speed = vehicle_speed_signal(df)
+    speed = vehicle_speed_signal(df, sheet.driven_axle)
     gear = np.nan_to_num(df["gear"].to_numpy(dtype=float), nan=0.0).round().astype(int)
     engine_speed = df["engine_speed"].to_numpy(dtype=float)
     turbine_speed = df["turbine_speed"].to_numpy(dtype=float)

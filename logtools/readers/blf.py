@@ -80,16 +80,18 @@ def _find_lobj(buf, pos, n):
 
 
 @numba.njit(cache=True)
-def _walk(buf, fill, time_s, bus, frame_id, is_ext, is_fd, length, data):
-    """One pass over the object stream; with fill=False only counts and detects CAN FD.
+def _walk(buf, start, k0, time_s, bus, frame_id, is_ext, is_fd, length, data):
+    """One pass over the objects of one container's content from byte ``start``, rows from ``k0``.
 
-    Returns (frames, objects, remote, error frames, other objects, has_fd, status, offset):
-    status 0 ok, 1 missing signature at offset, 2 object cut off at offset, 3 bad header at offset,
-    4 a CAN FD object met with 8-byte rows (the caller retries with 64).
+    Returns (next row, objects, remote, error frames, other objects, has_fd, status, offset):
+    status 0 ok, 1 missing signature at offset, 2 object cut off at offset (it continues in the
+    next container), 3 bad header at offset, 4 a CAN FD object met with 8-byte rows (the caller
+    retries with 64).
     """
+    fill = True
     n = buf.size
-    pos = 0
-    k = 0
+    pos = start
+    k = k0
     objects = 0
     remote = 0
     error_frames = 0
@@ -101,9 +103,11 @@ def _walk(buf, fill, time_s, bus, frame_id, is_ext, is_fd, length, data):
             break
         q = _find_lobj(buf, pos, n)
         if q < 0:
-            # Only zero padding may follow the last object.
+            # Only zero padding may follow the last object, or the start of one cut by the container's end.
             for r in range(pos, n):
                 if buf[r] != 0:
+                    if n - pos < 16:
+                        return k, objects, remote, error_frames, other, has_fd, 2, pos
                     return k, objects, remote, error_frames, other, has_fd, 1, pos
             break
         pos = q
@@ -225,6 +229,46 @@ def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes, str]:
     return content, ""
 
 
+def _walk_containers(pieces: list[bytes], arrays: tuple[np.ndarray, ...]):
+    """Walk every container's content in turn; an object split across containers is joined alone.
+
+    Returns (frames, objects, remote, error frames, other objects, status, (container, offset)).
+    Avoids concatenating the whole decompressed stream (one copy of ~48 bytes per frame).
+    """
+    k = objects = remote = error_frames = other = 0
+    carry = b""
+    for index, piece in enumerate(pieces):
+        start = 0
+        if carry:
+            head = carry.lstrip(b"\x00")  # padding before the split object
+            if len(head) < 16:
+                head = head + piece[: 16 - len(head)]
+            if len(head) < 16:
+                carry += piece
+                continue
+            needed = int.from_bytes(head[8:12], "little")
+            body = carry.lstrip(b"\x00")
+            if needed > len(body) + len(piece):
+                carry += piece
+                continue
+            start = max(needed - len(body), 0)
+            joined = np.frombuffer(body + piece[:start], np.uint8)
+            k, n_obj, n_rem, n_err, n_oth, _, status, offset = _walk(joined, 0, k, *arrays)
+            objects, remote, error_frames, other = objects + n_obj, remote + n_rem, error_frames + n_err, other + n_oth
+            if status:
+                return k, objects, remote, error_frames, other, status, (index, 0)
+            carry = b""
+        k, n_obj, n_rem, n_err, n_oth, _, status, offset = _walk(np.frombuffer(piece, np.uint8), start, k, *arrays)
+        objects, remote, error_frames, other = objects + n_obj, remote + n_rem, error_frames + n_err, other + n_oth
+        if status == 2:
+            carry = piece[offset:]
+        elif status:
+            return k, objects, remote, error_frames, other, status, (index, offset)
+    if carry.strip(b"\x00"):
+        return k, objects, remote, error_frames, other, 2, (len(pieces) - 1, len(pieces[-1]) - len(carry))
+    return k, objects, remote, error_frames, other, 0, None
+
+
 def read_blf(
     path: str | Path,
     *,
@@ -271,43 +315,36 @@ def read_blf(
     contents = [_inflate(container) for container in containers]
     pieces: list[bytes] = []
     container_offsets: list[int] = []  # file byte offset of each container
-    stream_offsets: list[int] = [0]  # offset of each container's bytes in the stream
     for (offset, _, _, _), (content, problem) in zip(containers, contents, strict=True):
         if problem:
             damage = (offset, problem)  # the first damaged container, before any later damage
             break
         pieces.append(content)
         container_offsets.append(offset)
-        stream_offsets.append(stream_offsets[-1] + len(content))
     del view
-    stream = np.frombuffer(b"".join(pieces), np.uint8)
+    total = sum(len(piece) for piece in pieces)
     # A CAN object has at least 48 bytes: an upper bound on the frame count without a counting pass
     # (untouched capacity costs address space only).  CAN FD objects restart the walk with 64-byte rows.
-    capacity = len(stream) // 48 + 1
+    capacity = total // 48 + 1
     for width in (8, 64):
-        time_s = np.empty(capacity, np.float64)
-        bus = np.empty(capacity, np.int16)
-        frame_id = np.empty(capacity, np.uint32)
-        is_ext = np.empty(capacity, np.bool_)
-        is_fd = np.empty(capacity, np.bool_)
-        length = np.empty(capacity, np.uint8)
-        data = np.zeros((capacity, width), np.uint8)
-        filled, objects, remote, error_frames, other, _has_fd, status, offset = _walk(
-            stream, True, time_s, bus, frame_id, is_ext, is_fd, length, data
-        )
-        if status != 4:
+        arrays = (
+            np.empty(capacity, np.float64), np.empty(capacity, np.int16), np.empty(capacity, np.uint32),
+            np.empty(capacity, np.bool_), np.empty(capacity, np.bool_), np.empty(capacity, np.uint8),
+            np.zeros((capacity, width), np.uint8),
+        )  # fmt: skip
+        walked = _walk_containers(pieces, arrays)
+        if walked[-2] != 4:
             break
+    time_s, bus, frame_id, is_ext, is_fd, length, data = arrays
+    filled, objects, remote, error_frames, other, status, where = walked
     if status and damage is None:
-        index = int(np.searchsorted(stream_offsets, offset, side="right")) - 1
+        index, offset = where
         what = {
             1: "expected an object signature 'LOBJ'",
             2: "object cut off by the end of the data",
             3: "object smaller than its CAN record",
         }[status]
-        damage = (
-            container_offsets[min(index, len(container_offsets) - 1)],
-            f"{what} at byte {offset - stream_offsets[index]} of the container's content",
-        )
+        damage = (container_offsets[index], f"{what} at byte {offset} of the container's content")
     if damage is None and stated_objects and objects < stated_objects:
         damage = (pos, f"the header states {stated_objects} objects, the file holds {objects}")
     if damage is None and stated_file_size and size < stated_file_size:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipelines.esp import manoeuvres
-from pipelines.esp.controller import PidGains, controller_array, esp_step
+from pipelines.esp.controller import N_CONTROLLER_STATE, PidGains, controller_array, esp_step
 from pipelines.esp.lac import LoadAdaptiveControl
 from pipelines.esp.metrics import cones_hit, evaluate
 from pipelines.esp.plant import PlantParameters
@@ -33,7 +33,7 @@ def test_reference_yaw_rate_is_the_bicycle_formula_bounded_by_friction() -> None
 def _step(yaw_rate: float, steering_wheel_angle: float) -> np.ndarray:
     c = controller_array(SHEET, PidGains(50000.0, 0.0, 0.0), 25.0)
     brakes = np.zeros(4)
-    esp_step(np.zeros(3), c, 20.0, yaw_rate, steering_wheel_angle, np.full(4, 20.0), 1e-3, brakes)
+    esp_step(np.zeros(N_CONTROLLER_STATE), c, 20.0, yaw_rate, steering_wheel_angle, np.full(4, 20.0), 1e-3, brakes)
     return brakes
 
 
@@ -54,10 +54,10 @@ def test_brake_torque_is_the_moment_over_half_track_and_respects_the_slip_limit(
     c = controller_array(SHEET, PidGains(10000.0, 0.0, 0.0), 25.0)
     swa = 0.0
     brakes = np.zeros(4)
-    esp_step(np.zeros(3), c, 20.0, 0.13, swa, np.full(4, 20.0), 1e-3, brakes)
+    esp_step(np.zeros(N_CONTROLLER_STATE), c, 20.0, 0.13, swa, np.full(4, 20.0), 1e-3, brakes)
     moment = 10000.0 * (0.13 - 0.03)
     assert brakes[1] == pytest.approx(moment * SHEET.tire_effective_radius_m / (0.5 * SHEET.track_width_front_m))
-    esp_step(np.zeros(3), c, 20.0, 0.13, swa, np.array([20.0, 20.0 * (1 - 0.31), 20.0, 20.0]), 1e-3, brakes)
+    esp_step(np.zeros(N_CONTROLLER_STATE), c, 20.0, 0.13, swa, np.array([20.0, 20.0 * (1 - 0.31), 20.0, 20.0]), 1e-3, brakes)
     assert brakes[1] == 0.0
 
 
@@ -138,3 +138,21 @@ def test_cones_hit_counts_the_cones_under_the_body() -> None:
     shifted = _synthetic(x / 20.0, np.zeros_like(x), np.full_like(x, 1.2))
     shifted.records[:, 1] = x
     assert cones_hit(shifted, plant, cones) == 7
+
+
+def test_reference_lag_is_the_mean_delay_of_the_bicycle_step_response() -> None:
+    # Reference: the linear 2-DOF bicycle state-space model (Mitschke & Wallentowitz ch. 30) stepped with
+    # scipy.signal; mean delay = integral of (1 - r(t)/r_ss) dt. Tolerance 2 % (time grid of the integral).
+    from scipy import signal
+
+    from pipelines.esp.controller import bicycle_yaw_lag_s
+
+    m, iz, a, b, cf, cr, v = 1810.0, 3072.0, 1.16, 1.54, 96400.0, 108900.0, 22.0
+    a_matrix = np.array([[-(cf + cr) / (m * v), -1.0 - (a * cf - b * cr) / (m * v * v)],
+                         [-(a * cf - b * cr) / iz, -(a * a * cf + b * b * cr) / (iz * v)]])
+    b_matrix = np.array([[cf / (m * v)], [a * cf / iz]])
+    system = signal.StateSpace(a_matrix, b_matrix, np.array([[0.0, 1.0]]), np.array([[0.0]]))
+    t = np.linspace(0.0, 5.0, 50001)
+    _, r = signal.step(system, T=t)
+    mean_delay = np.trapezoid(1.0 - r / r[-1], t)
+    assert bicycle_yaw_lag_s(v, m, iz, a, b, cf, cr) == pytest.approx(mean_delay, rel=0.02)

@@ -95,7 +95,8 @@ def controller_for(sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: Case
         return controller_array(sheet, None, math.inf, settings), None
     estimate = true_mass_kg if spec.mass_estimate_kg is None else spec.mass_estimate_kg
     setting = lac.select(estimate, enabled=spec.lac)
-    return controller_array(sheet, setting.gains, setting.characteristic_speed_mps, settings), setting
+    return controller_array(sheet, setting.gains, setting.characteristic_speed_mps, settings,
+                            setting.reference), setting
 
 
 def _manoeuvre(spec: CaseSpec, amplitude_rad: float = 0.0) -> manoeuvres.Manoeuvre:

@@ -22,11 +22,12 @@ from calib.vehicle import VehicleDataSheet
 from pipelines.esp.reference import reference_yaw_rate_scalar
 
 (C_ENABLED, C_KP, C_KI, C_KD, C_VCH, C_L, C_STEER, C_MU, C_BOUND, C_DEADBAND, C_TF, C_TR, C_RW,
- C_BRAKE_MAX_F, C_BRAKE_MAX_R, C_SLIP_LIMIT, C_TAU_D, C_MIN_SPEED, C_LEAK) = range(19)
-N_CONTROLLER = 19
+ C_BRAKE_MAX_F, C_BRAKE_MAX_R, C_SLIP_LIMIT, C_TAU_D, C_MIN_SPEED, C_LEAK, C_TAU_REF,
+ C_REF_MASS, C_REF_IZ, C_REF_A, C_REF_CF, C_REF_CR) = range(25)
+N_CONTROLLER = 25
 # controller memory
-K_INTEGRAL, K_ERROR_PREV, K_DERIVATIVE = 0, 1, 2
-N_CONTROLLER_STATE = 3
+K_INTEGRAL, K_ERROR_PREV, K_DERIVATIVE, K_REFERENCE = 0, 1, 2, 3
+N_CONTROLLER_STATE = 4
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,22 @@ class PidGains:
 
 
 @dataclass(frozen=True)
+class ReferenceModel:
+    """The 2-DOF bicycle model behind the reference (paper sec. 4: "updated with a new mass").
+
+    Its steady state is the v_ch formula; its transient gives the reference a yaw-response lag
+    (:func:`bicycle_yaw_lag_s`).  Attributes: mass_kg [kg], yaw_inertia_kg_m2 [kg m^2],
+    front_axle_to_cg_m [m], front/rear_cornering_stiffness_N_per_rad: axle values [N/rad].
+    """
+
+    mass_kg: float
+    yaw_inertia_kg_m2: float
+    front_axle_to_cg_m: float
+    front_cornering_stiffness_N_per_rad: float
+    rear_cornering_stiffness_N_per_rad: float
+
+
+@dataclass(frozen=True)
 class EspSettings:
     """Fixed ESP settings (not scheduled with mass).
 
@@ -55,6 +72,8 @@ class EspSettings:
         brake_max_torque_front_N_m, brake_max_torque_rear_N_m: hydraulic unit limits per wheel [N*m].
         min_speed_mps: below it the ESP is off [m/s].
         integral_leak_s: integral decay time while inside the deadband [s].
+        reference_time_constant_s: first-order lag on the steady-state reference, standing in for the
+            yaw response time of the 2-DOF bicycle model [s] (0: the steady-state formula itself).
     """
 
     road_friction: float = 0.9
@@ -66,14 +85,18 @@ class EspSettings:
     brake_max_torque_rear_N_m: float = 1500.0
     min_speed_mps: float = 5.0
     integral_leak_s: float = 0.3
+    reference_time_constant_s: float = 0.0
 
 
 DEFAULT_SETTINGS = EspSettings()
 
 
 def controller_array(sheet: VehicleDataSheet, gains: PidGains | None, characteristic_speed_mps: float,
-                     settings: EspSettings = DEFAULT_SETTINGS) -> np.ndarray:
-    """Pack the controller for the numba loop; ``gains=None`` is a vehicle without ESP."""
+                     settings: EspSettings = DEFAULT_SETTINGS, reference: ReferenceModel | None = None) -> np.ndarray:
+    """Pack the controller for the numba loop; ``gains=None`` is a vehicle without ESP.
+
+    With a ``reference`` model the reference yaw rate lags its steady state by the 2-DOF
+    bicycle's equivalent yaw lag; without, by ``settings.reference_time_constant_s``."""
     c = np.zeros(N_CONTROLLER)
     c[C_ENABLED] = 0.0 if gains is None else 1.0
     if gains is not None:
@@ -93,7 +116,35 @@ def controller_array(sheet: VehicleDataSheet, gains: PidGains | None, characteri
     c[C_TAU_D] = settings.derivative_time_constant_s
     c[C_MIN_SPEED] = settings.min_speed_mps
     c[C_LEAK] = settings.integral_leak_s
+    c[C_TAU_REF] = settings.reference_time_constant_s
+    if reference is not None:
+        c[C_REF_MASS] = reference.mass_kg
+        c[C_REF_IZ] = reference.yaw_inertia_kg_m2
+        c[C_REF_A] = reference.front_axle_to_cg_m
+        c[C_REF_CF] = reference.front_cornering_stiffness_N_per_rad
+        c[C_REF_CR] = reference.rear_cornering_stiffness_N_per_rad
     return c
+
+
+@njit(cache=True)
+def bicycle_yaw_lag_s(speed: float, mass: float, yaw_inertia: float, a: float, b: float, c_front: float,
+                      c_rear: float) -> float:
+    """Equivalent first-order lag of the 2-DOF bicycle's yaw-rate response to steering [s].
+
+    r/delta = G (1 + T_z s) / (1 + (2 zeta / omega_n) s + s^2 / omega_n^2) (Mitschke & Wallentowitz,
+    *Dynamik der Kraftfahrzeuge*, 2014, ch. 30); its step response's mean delay behind the steady
+    state is 2 zeta / omega_n - T_z, used as the lag.  speed [m/s], mass [kg], yaw_inertia [kg m^2],
+    a, b: CG to axles [m], c_front, c_rear: axle cornering stiffnesses [N/rad].
+    """
+    v = max(speed, 5.0)
+    wheelbase = a + b
+    c0 = (c_front * c_rear * wheelbase**2 / (mass * yaw_inertia * v * v)
+          + (b * c_rear - a * c_front) / yaw_inertia)
+    if c0 <= 0.0:
+        return 0.0  # beyond the critical speed of an oversteering model: no finite steady state
+    c1 = (c_front + c_rear) / (mass * v) + (a * a * c_front + b * b * c_rear) / (yaw_inertia * v)
+    zero = a * mass * v / (c_rear * wheelbase)
+    return min(max(c1 / c0 - zero, 0.0), 0.5)
 
 
 @njit(cache=True)
@@ -107,7 +158,16 @@ def esp_step(memory: np.ndarray, c: np.ndarray, speed: float, yaw_rate: float, s
     for i in range(4):
         brake_command[i] = 0.0
     delta = steering_wheel_angle / c[C_STEER]
-    r_ref = reference_yaw_rate_scalar(speed, delta, c[C_L], c[C_VCH], c[C_MU], c[C_BOUND])
+    r_ss = reference_yaw_rate_scalar(speed, delta, c[C_L], c[C_VCH], c[C_MU], c[C_BOUND])
+    lag = c[C_TAU_REF]
+    if c[C_REF_MASS] > 0.0:
+        lag = bicycle_yaw_lag_s(speed, c[C_REF_MASS], c[C_REF_IZ], c[C_REF_A], c[C_L] - c[C_REF_A], c[C_REF_CF],
+                                c[C_REF_CR])
+    if lag > 0.0:
+        memory[K_REFERENCE] += dt / (lag + dt) * (r_ss - memory[K_REFERENCE])
+    else:
+        memory[K_REFERENCE] = r_ss
+    r_ref = memory[K_REFERENCE]
     if c[C_ENABLED] < 0.5 or speed < c[C_MIN_SPEED]:
         memory[K_INTEGRAL] = 0.0
         memory[K_ERROR_PREV] = r_ref - yaw_rate

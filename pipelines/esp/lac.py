@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pipelines.esp.controller import PidGains
+from pipelines.esp.controller import PidGains, ReferenceModel
 from pipelines.esp.table import GainTable
 
 
@@ -22,6 +22,7 @@ class ControllerSetting:
     Attributes:
         reference_mass_kg: mass of the reference model [kg]. characteristic_speed_mps: v_ch [m/s].
         gains: PID gains. switched: whether LAC moved away from the nominal entry. reason: why.
+        reference: the 2-DOF reference model at reference_mass_kg (None: steady-state reference only).
     """
 
     reference_mass_kg: float
@@ -29,6 +30,7 @@ class ControllerSetting:
     gains: PidGains
     switched: bool
     reason: str
+    reference: ReferenceModel | None = None
 
 
 @dataclass(frozen=True)
@@ -45,30 +47,26 @@ class LoadAdaptiveControl:
     nominal_mass_kg: float
     threshold_kg: float = 100.0
 
+    def _at(self, mass_kg: float, switched: bool, reason: str) -> ControllerSetting:
+        return ControllerSetting(mass_kg, self.table.characteristic_speed(mass_kg), self.table.gains(mass_kg),
+                                 switched, reason, self.table.reference_model(mass_kg))
+
     def nominal(self) -> ControllerSetting:
-        m = self.nominal_mass_kg
-        return ControllerSetting(m, self.table.characteristic_speed(m), self.table.gains(m), False,
-                                 "nominal reference model")
+        return self._at(self.nominal_mass_kg, False, "nominal reference model")
 
     def select(self, estimated_mass_kg: float | None, enabled: bool = True,
                reference_mass_kg: float | None = None) -> ControllerSetting:
         """The setting for an estimated mass [kg] (None or NaN: no estimate, keep the reference)."""
-        current = self.nominal() if reference_mass_kg is None else ControllerSetting(
-            reference_mass_kg, self.table.characteristic_speed(reference_mass_kg),
-            self.table.gains(reference_mass_kg), False, "current reference model")
+        current = self.nominal_mass_kg if reference_mass_kg is None else reference_mass_kg
         if not enabled:
-            return ControllerSetting(current.reference_mass_kg, current.characteristic_speed_mps, current.gains,
-                                     False, "LAC off: nominal reference model")
+            return self._at(current, False, "LAC off: nominal reference model")
         if estimated_mass_kg is None or not math.isfinite(estimated_mass_kg):
-            return ControllerSetting(current.reference_mass_kg, current.characteristic_speed_mps, current.gains,
-                                     False, "no mass estimate: reference model kept")
-        difference = estimated_mass_kg - current.reference_mass_kg
+            return self._at(current, False, "no mass estimate: reference model kept")
+        difference = estimated_mass_kg - current
         if abs(difference) <= self.threshold_kg:
-            return ControllerSetting(current.reference_mass_kg, current.characteristic_speed_mps, current.gains,
-                                     False, f"estimate within {self.threshold_kg:.0f} kg of the reference: kept")
+            return self._at(current, False, f"estimate within {self.threshold_kg:.0f} kg of the reference: kept")
         lo = self.table.entries[0].mass_kg
         hi = self.table.entries[-1].mass_kg
         note = "" if lo <= estimated_mass_kg <= hi else f" (outside the table {lo:.0f}-{hi:.0f} kg: held at its end)"
-        return ControllerSetting(estimated_mass_kg, self.table.characteristic_speed(estimated_mass_kg),
-                                 self.table.gains(estimated_mass_kg), True,
-                                 f"switched to {estimated_mass_kg:.0f} kg (difference {difference:+.0f} kg){note}")
+        return self._at(estimated_mass_kg, True,
+                        f"switched to {estimated_mass_kg:.0f} kg (difference {difference:+.0f} kg){note}")

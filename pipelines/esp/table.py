@@ -29,7 +29,7 @@ from calib.results import FrictionCalibration, InertiaCalibration
 from calib.vehicle import AIR_DENSITY, STANDARD_GRAVITY, VehicleDataSheet
 from logtools.errors import ConfigError
 from pipelines.esp import manoeuvres
-from pipelines.esp.controller import DEFAULT_SETTINGS, EspSettings, PidGains, controller_array
+from pipelines.esp.controller import DEFAULT_SETTINGS, EspSettings, PidGains, ReferenceModel, controller_array
 from pipelines.esp.plant import ExtraLoad, PlantParameters
 from pipelines.esp.simulation import simulate
 
@@ -70,7 +70,9 @@ class TableOptions:
 
 @dataclass(frozen=True)
 class GainTableEntry:
-    """One mass of the table. mass_kg [kg], characteristic_speed_mps [m/s], gains, cost [1]."""
+    """One mass of the table. mass_kg [kg], characteristic_speed_mps [m/s], gains, cost [1],
+    and the 2-DOF reference model of the design plant at that mass: yaw inertia [kg m^2], CG
+    position behind the front axle [m], axle cornering stiffnesses [N/rad]."""
 
     mass_kg: float
     characteristic_speed_mps: float
@@ -79,6 +81,10 @@ class GainTableEntry:
     kd: float
     cost: float = float("nan")
     evaluations: int = 0
+    yaw_inertia_kg_m2: float = float("nan")
+    front_axle_to_cg_m: float = float("nan")
+    front_cornering_stiffness_N_per_rad: float = float("nan")
+    rear_cornering_stiffness_N_per_rad: float = float("nan")
 
     @property
     def gains(self) -> PidGains:
@@ -112,6 +118,16 @@ class GainTable:
         """PID gains at ``mass_kg`` [kg], interpolated."""
         masses = self._column("mass_kg")
         return PidGains(*(float(np.interp(mass_kg, masses, self._column(k))) for k in ("kp", "ki", "kd")))
+
+    def reference_model(self, mass_kg: float) -> ReferenceModel | None:
+        """The 2-DOF reference model at ``mass_kg`` [kg] (None for a table without it)."""
+        names = ("yaw_inertia_kg_m2", "front_axle_to_cg_m", "front_cornering_stiffness_N_per_rad",
+                 "rear_cornering_stiffness_N_per_rad")
+        masses = self._column("mass_kg")
+        values = [float(np.interp(mass_kg, masses, self._column(n))) for n in names]
+        if not all(math.isfinite(v) for v in values):
+            return None
+        return ReferenceModel(mass_kg, *values)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -201,16 +217,23 @@ def fit_characteristic_speed(speeds_mps: np.ndarray, road_wheel_angles_rad: np.n
     return float(1.0 / math.sqrt(best.x))
 
 
+def reference_model_of(plant: PlantParameters) -> ReferenceModel:
+    """The linear 2-DOF bicycle model of a (design) plant: mass, inertia, CG, axle stiffnesses."""
+    c_front, c_rear = plant.axle_cornering_stiffness_N_per_rad()
+    return ReferenceModel(plant.mass_kg, plant.yaw_inertia_kg_m2, plant.front_axle_to_cg_m, c_front, c_rear)
+
+
 def controller_array_for(plant: PlantParameters, gains: PidGains | None, v_ch: float,
                          settings: EspSettings = DEFAULT_SETTINGS) -> np.ndarray:
-    """Controller array from the plant's data-sheet quantities (the design model is data-sheet based)."""
+    """Controller array from a design plant's data-sheet quantities and its 2-DOF reference model."""
     from types import SimpleNamespace
 
     sheet_like = SimpleNamespace(wheelbase_m=plant.wheelbase_m, steering_ratio=plant.steering_ratio,
                                  track_width_front_m=plant.track_width_front_m,
                                  track_width_rear_m=plant.track_width_rear_m,
                                  tire_effective_radius_m=plant.wheel_radius_m)
-    return controller_array(sheet_like, gains, v_ch, settings)  # type: ignore[arg-type]
+    return controller_array(sheet_like, gains, v_ch, settings,  # type: ignore[arg-type]
+                            reference_model_of(plant))
 
 
 # ---------------------------------------------------------------- trajectory optimisation
@@ -268,8 +291,12 @@ def table_entry(plant: PlantParameters, mass_kg: float, options: TableOptions) -
     deltas, rates = steady_state_yaw_rates(loaded, speeds)
     v_ch = fit_characteristic_speed(speeds, deltas, rates, loaded.wheelbase_m)
     gains, cost, evaluations = optimise_gains(loaded, v_ch, options)
+    reference = reference_model_of(loaded)
     return GainTableEntry(mass_kg=mass_kg, characteristic_speed_mps=v_ch, kp=gains.kp, ki=gains.ki, kd=gains.kd,
-                          cost=cost, evaluations=evaluations)
+                          cost=cost, evaluations=evaluations, yaw_inertia_kg_m2=reference.yaw_inertia_kg_m2,
+                          front_axle_to_cg_m=reference.front_axle_to_cg_m,
+                          front_cornering_stiffness_N_per_rad=reference.front_cornering_stiffness_N_per_rad,
+                          rear_cornering_stiffness_N_per_rad=reference.rear_cornering_stiffness_N_per_rad)
 
 
 def mass_grid(curb_mass_kg: float, options: TableOptions) -> np.ndarray:

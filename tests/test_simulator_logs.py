@@ -111,9 +111,19 @@ def test_converter_stall_and_coupling_points_on_an_mcap_log(vehicle, dbc, tmp_pa
     assert float(vehicle.data_sheet().torque_ratio(speed_ratio)) == 1.0
 
 
+def _leaves(data, prefix: str = "") -> dict:
+    """Flatten nested JSON into {path: leaf}."""
+    if isinstance(data, dict):
+        return {k: v for key, item in data.items() for k, v in _leaves(item, f"{prefix}/{key}").items()}
+    if isinstance(data, list):
+        return {k: v for i, item in enumerate(data) for k, v in _leaves(item, f"{prefix}[{i}]").items()}
+    return {prefix: data}
+
+
 @pytest.mark.parametrize("stem", ["cruise_g3_45kmh_a", "launch_300kg_2"])
 def test_committed_samples_regenerate_identically(samples_dir, dbc, vehicle, tmp_path, stem):
-    """Two committed logs (candump; BLF + MCAP) and their truth regenerate byte for byte from seed 1."""
+    """Two committed logs (candump; BLF + MCAP) regenerate byte for byte from seed 1, their truth
+    sidecars to 1e-9 (a libm or SIMD path on another CPU may move the last digit of a float)."""
     manifest = list(csv.DictReader((samples_dir / "manifest.csv").open()))
     row = next(r for r in manifest if Path(r["log"]).stem == stem)
     seed = int(row["seed"])
@@ -122,7 +132,13 @@ def test_committed_samples_regenerate_identically(samples_dir, dbc, vehicle, tmp
     written = write_log_files(generated, tmp_path)
     for path in written:
         committed = samples_dir / path.relative_to(tmp_path)
-        assert committed.read_bytes() == path.read_bytes(), f"{committed} drifted from the code"
+        if path.suffix == ".json":
+            new, old = _leaves(json.loads(path.read_text())), _leaves(json.loads(committed.read_text()))
+            assert new.keys() == old.keys()
+            for key, value in new.items():
+                assert value == (pytest.approx(old[key], rel=1e-9) if isinstance(value, float) else old[key]), key
+        else:
+            assert committed.read_bytes() == path.read_bytes(), f"{committed} drifted from the code"
     assert {k: str(v) for k, v in generated.row.items()} | {"extra_load_kg": row["extra_load_kg"],
                                                            "true_mass_kg": row["true_mass_kg"]} == row
 

@@ -143,7 +143,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--baseline-frames", type=int, default=200_000)
     parser.add_argument("--workdir", type=Path, default=None)
-    parser.add_argument("--repeat", type=int, default=3, help="timings per case, best kept (default 3)")
+    parser.add_argument("--repeat", type=int, default=3, help="timings per case and process, best kept (default 3)")
+    parser.add_argument("--rounds", type=int, default=2, help="processes per case, alternating the cases (default 2)")
     parser.add_argument("--case", help=argparse.SUPPRESS)
     parser.add_argument("--kind", help=argparse.SUPPRESS)
     parser.add_argument("--path", type=Path, help=argparse.SUPPRESS)
@@ -168,38 +169,44 @@ def main() -> None:
               + ", ".join(f"{k} {paths[k].stat().st_size / 1e6:.0f} MB" for k in FORMATS)
               + f" in {time.perf_counter() - start:.1f} s")
         print(f"baseline timed on the first {args.baseline_frames:,} frames and extrapolated to the whole log; "
-              f"each case in its own process, best of {args.repeat} runs\n")
-        header = f"{'format':8} {'case':40} {'time [s]':>9} {'M frames/s':>10} {'peak MB':>8} {'ratio':>7}"
+              f"each case in its own process, best of {args.rounds} x {args.repeat} runs\n")
+        header = f"{'format':8} {'case':48} {'time [s]':>9} {'M frames/s':>10} {'peak MB':>8} {'ratio':>7}"
         print(header)
         print("-" * len(header))
-        results = []
         for kind in FORMATS:
             cases = ["baseline", "asammdf", "ours"] if kind == "mf4" else ["baseline", "ours"]
-            measured = {}
+            measured: dict[str, dict] = {}
+            # Rounds alternate the cases so that a burst of load from other users of the machine
+            # does not fall on one side only; the best time of each case is kept.
+            for _ in range(args.rounds):
+                for case in cases:
+                    output = subprocess.run(
+                        [sys.executable, __file__, "--case", case, "--kind", kind, "--path", str(paths[kind]),
+                         "--warm", str(workdir / f"warm{FORMATS[kind]}"),
+                         "--baseline-frames", str(args.baseline_frames), "--repeat", str(args.repeat)],
+                        check=True, capture_output=True, text=True,
+                    ).stdout  # fmt: skip
+                    result = json.loads(output.strip().splitlines()[-1])
+                    if case == "baseline":
+                        result["seconds"] *= len(frames) / result["frames"]  # extrapolated to the whole log
+                    best = measured.get(case)
+                    if best is None or result["seconds"] < best["seconds"]:
+                        result["peak_mb"] = max(result["peak_mb"], best["peak_mb"] if best else 0.0)
+                        measured[case] = result
             for case in cases:
-                output = subprocess.run(
-                    [sys.executable, __file__, "--case", case, "--kind", kind, "--path", str(paths[kind]),
-                     "--warm", str(workdir / f"warm{FORMATS[kind]}"), "--baseline-frames", str(args.baseline_frames),
-                     "--repeat", str(args.repeat)],
-                    check=True, capture_output=True, text=True,
-                ).stdout  # fmt: skip
-                result = json.loads(output.strip().splitlines()[-1])
+                result = measured[case]
                 seconds = result["seconds"]
-                if case == "baseline":
-                    seconds *= len(frames) / result["frames"]  # extrapolated to the whole log
-                measured[case] = seconds
                 rate = len(frames) / seconds / 1e6
-                reference = measured["asammdf"] if (kind == "mf4" and case == "ours") else measured["baseline"]
+                reference = measured["asammdf" if (kind == "mf4" and case == "ours") else "baseline"]["seconds"]
                 label = {
-                    "baseline": f"python-can {kind} reader + cantools per frame" + (" (extrap.)" if result["frames"] < len(frames) else ""),
+                    "baseline": f"python-can {kind} reader + cantools/frame" + (" (extrap.)" if result["frames"] < len(frames) else ""),
                     "ours": "logtools read_frames + decode",
                     "asammdf": "asammdf extract_bus_logging",
                 }[case]
-                ratio = reference / seconds
-                print(f"{kind:8} {label:40} {seconds:9.2f} {rate:10.2f} {result['peak_mb']:8.0f} {ratio:6.1f}x")
-                results.append({"format": kind, "case": case, **result, "seconds_full_log": seconds})
+                print(f"{kind:8} {label:48} {seconds:9.2f} {rate:10.2f} {result['peak_mb']:8.0f} {reference / seconds:6.1f}x")
             if kind == "mf4":
-                print(f"{'':8} {'(ours vs per-frame baseline)':40} {'':9} {'':10} {'':8} {measured['baseline'] / measured['ours']:6.1f}x")
+                ratio = measured["baseline"]["seconds"] / measured["ours"]["seconds"]
+                print(f"{'':8} {'(ours vs the per-frame baseline)':48} {'':9} {'':10} {'':8} {ratio:6.1f}x")
         print("\nratio: baseline time / this case's time (for MF4 ours: asammdf time / ours)")
 
 

@@ -257,17 +257,20 @@ class DecodeJob:
     signal_map_path: str
     cache_dir: str | None = None   # Parquet cache of decoded signals (logtools.cache); None: none
     vehicle: str | None = None     # cache partition; default the DBC's file stem
+    rate_hz: float | None = None   # read_log's resampling rate [Hz]; None: its default
 
 
 def decode_log(job: DecodeJob) -> Any:
     """The canonical DataFrame of one log, from the cache when it was decoded before."""
     from logtools.cache import SignalCache
 
+    options = {} if job.rate_hz is None else {"rate_hz": job.rate_hz}
     if job.cache_dir is None:
         from logtools import read_log
 
-        return read_log(job.log_path, dbc=job.dbc_path, signal_map=job.signal_map_path)
-    return SignalCache(job.cache_dir).read_log(job.log_path, job.dbc_path, job.signal_map_path, vehicle=job.vehicle)
+        return read_log(job.log_path, dbc=job.dbc_path, signal_map=job.signal_map_path, **options)
+    return SignalCache(job.cache_dir).read_log(job.log_path, job.dbc_path, job.signal_map_path, vehicle=job.vehicle,
+                                               **options)
 
 
 def signal_summary(signals: Any) -> Any:
@@ -309,6 +312,7 @@ class ReplayJob:
         sheet, friction, inertia: ``VehicleDataSheet``, ``FrictionCalibration``,
             ``InertiaCalibration`` (small frozen dataclasses, shipped with each task).
         config: ``pipelines.replay.ReplayConfig``; None: its defaults.
+        figure: also render the log's Fig. 3-style figure (on the worker) with ``true_mass_kg`` [kg].
     """
 
     log: str
@@ -317,12 +321,25 @@ class ReplayJob:
     friction: Any
     inertia: Any
     config: Any = None
+    figure: bool = False
+    true_mass_kg: float | None = None
 
 
-def replay_one(job: ReplayJob) -> Any:
-    """Decode one log and replay it: a ``pipelines.replay.LogReplay``."""
+@dataclass(frozen=True)
+class ReplayedLog:
+    replay: Any                      # pipelines.replay.LogReplay
+    figure_png: bytes | None = None  # Fig. 3 style (pipelines.accuracy.mass_figure)
+
+
+def replay_one(job: ReplayJob) -> ReplayedLog:
+    """Decode one log and replay it; the figure too when asked."""
     from pipelines.replay import ReplayConfig, replay_log
 
-    signals = decode_log(job.decode)
-    return replay_log(job.log, signals, job.sheet, job.friction, job.inertia,
-                      job.config if job.config is not None else ReplayConfig())
+    config = job.config if job.config is not None else ReplayConfig()
+    replay = replay_log(job.log, decode_log(job.decode), job.sheet, job.friction, job.inertia, config)
+    png = None
+    if job.figure:
+        from pipelines.accuracy import figure_png, mass_figure
+
+        png = figure_png(mass_figure(replay.trace, job.log, job.true_mass_kg, config.estimators))
+    return ReplayedLog(replay, png)

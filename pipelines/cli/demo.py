@@ -33,6 +33,7 @@ from logtools.errors import ConfigError
 from pipelines.fleet import add_fleet_arguments
 
 MARKER = ".pipelines-demo"
+REPLAY_RATE_HZ = 100.0  # as `pipelines replay` resamples by default
 SAMPLE_FILES = ("manifest.csv", "vehicle.toml", "vehicle.dbc", "signal_map.toml")
 
 
@@ -217,12 +218,13 @@ def _stage_calib_friction(args, samples, manifest, output, state):
         return _not_available("calib friction", "calib friction")
     from calib.cli import main as calib_main
 
-    logs = [str(samples / log) for log, kind in zip(manifest["log"], manifest["manoeuvre"], strict=True)
+    logs = [log for log, kind in zip(manifest["log"], manifest["manoeuvre"], strict=True)
             if kind in ("coastdown", "cruise")]
     target = output / "calibration" / "friction.toml"
     figures = output / "calibration" / "friction_figures"
-    argv = ["friction", *logs, "--vehicle", str(samples / "vehicle.toml"), "-o", str(target), "--force",
-            "--json", "--plot", str(figures)]
+    # with a manifest, calib friction reads its coastdown and cruise rows
+    argv = ["friction", str(samples / "manifest.csv"), "--vehicle", str(samples / "vehicle.toml"), "-o", str(target),
+            "--force", "--json", "--plot", str(figures)]
     status, stdout = _run_command(calib_main, argv)
     if status != 0:
         return StageResult("calib friction", FAILED, message=f"`calib {' '.join(argv[:1])} ...` exited {status}")
@@ -249,15 +251,12 @@ def _stage_calib_inertia(args, samples, manifest, output, state):
         return StageResult("calib inertia", SKIPPED, message="needs the friction calibration")
     from calib.cli import main as calib_main
 
-    chosen = manifest[manifest["manoeuvre"] == "constant_accel"]
-    logs = [str(samples / log) for log in chosen["log"]]
-    masses = pd.to_numeric(chosen.get("true_mass_kg"), errors="coerce").dropna().unique()
+    logs = list(manifest.loc[manifest["manoeuvre"] == "constant_accel", "log"])
     target = output / "calibration" / "inertia.toml"
     figures = output / "calibration" / "inertia_figures"
-    argv = ["inertia", *logs, "--vehicle", str(samples / "vehicle.toml"), "--friction", str(state["friction"]),
-            "-o", str(target), "--force", "--json", "--plot", str(figures)]
-    if len(masses) == 1:
-        argv += ["--mass", repr(float(masses[0]))]
+    # with a manifest, calib inertia reads its constant_accel rows at their true_mass_kg
+    argv = ["inertia", str(samples / "manifest.csv"), "--vehicle", str(samples / "vehicle.toml"),
+            "--friction", str(state["friction"]), "-o", str(target), "--force", "--json", "--plot", str(figures)]
     status, stdout = _run_command(calib_main, argv)
     if status != 0:
         return StageResult("calib inertia", FAILED, message=f"`calib inertia ...` exited {status}")
@@ -274,41 +273,85 @@ def _stage_calib_inertia(args, samples, manifest, output, state):
 
 
 def _stage_replay(args, samples, manifest, output, state):
+    """``pipelines replay`` on the launches and urban drives, one log per fleet task (serial or on
+    Dask, resumable through OUT/journal/replay), written by the replay command's own writer."""
     from pipelines.report.demo import DONE, FAILED, SKIPPED, StageResult
-    from pipelines.report.html import HtmlReport
 
-    if not _available("pipelines.cli.replay"):
+    if not (_available("pipelines.replay") and _available("pipelines.cli.replay")):
         return _not_available("replay", "pipelines replay")
     if "friction" not in state or "inertia" not in state:
         return StageResult("replay", SKIPPED, message="needs the friction and inertia calibrations")
-    from pipelines.cli import main as pipelines_main
+    from calib.results import FrictionCalibration, InertiaCalibration
+    from calib.vehicle import VehicleDataSheet
+    from logtools.cache import DirectoryJournal, code_version
+    from logtools.io import read_toml, sha256_file
+    from pipelines.accuracy import build_report, table2
+    from pipelines.cli.replay import DEFAULT_MANOEUVRES, json_summary, read_manifest, write_outputs
+    from pipelines.estimation.gate import GateConfig
+    from pipelines.fleet import DecodeJob, FleetTask, ReplayJob, replay_one, run_fleet
+    from pipelines.replay import ESTIMATOR_NAMES, LogFailure, ReplayConfig, estimate_rows
 
+    inputs = {"vehicle": samples / "vehicle.toml", "friction": state["friction"], "inertia": state["inertia"],
+              "dbc": samples / "vehicle.dbc", "signal_map": samples / "signal_map.toml"}
+    sheet = VehicleDataSheet.from_dict(read_toml(inputs["vehicle"]), source=str(inputs["vehicle"]))
+    friction = FrictionCalibration.from_dict(read_toml(inputs["friction"]), source=str(inputs["friction"]))
+    inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))
+    gate_path = Path(__import__("pipelines").__file__).resolve().parent / "gate_defaults.toml"
+    config = ReplayConfig(gate=GateConfig.from_dict(read_toml(gate_path), source=str(gate_path)),
+                          torque_lag="calibration", estimators=ESTIMATOR_NAMES)
+    selected = read_manifest(samples / "manifest.csv")
+    selected = selected[selected["manoeuvre"].isin(DEFAULT_MANOEUVRES)]
+    cache_dir = None if args.no_cache else str(output / "cache")
+    shared = ":".join([*(sha256_file(path) for path in (*inputs.values(), gate_path)),
+                       code_version(("logtools", "calib", "pipelines"))])
+    tasks = []
+    for row in selected.to_dict("records"):
+        log = str(row["log"])
+        decode = DecodeJob(str(samples / log), str(inputs["dbc"]), str(inputs["signal_map"]), cache_dir,
+                           vehicle="sample_suv", rate_hz=REPLAY_RATE_HZ)
+        true_mass = float(row["true_mass_kg"]) if pd.notna(row.get("true_mass_kg")) else None
+        tasks.append(FleetTask(log, ReplayJob(log, decode, sheet, friction, inertia, config, figure=True,
+                                              true_mass_kg=true_mass),
+                               fingerprint=f"{sha256_file(samples / log)}:{shared}"))
+    from tqdm import tqdm
+
+    with tqdm(total=len(tasks), desc="replay", unit="log", file=sys.stderr, leave=False) as bar:
+        outcome = run_fleet(replay_one, tasks, workers=args.workers, scheduler=args.scheduler,
+                            journal=DirectoryJournal(output / "journal" / "replay"), progress=lambda _: bar.update())
+    replays = [o.result.replay for o in outcome.outcomes if o.ok]
+    figures = {o.key: o.result.figure_png for o in outcome.outcomes if o.ok and o.result.figure_png}
+    failures = [LogFailure(key, reason) for key, reason in outcome.failures.items()]
+    estimates = estimate_rows(replays, selected, failures)
+    gate_rows = [
+        {"log": r.log, "duration_s": r.gate.duration_s, "gated_s": r.gate.gated_s,
+         "gated_pct": 100.0 * r.gate.gated_s / r.gate.duration_s if r.gate.duration_s else 0.0,
+         "n_windows": r.gate.n_windows, "torque_lag_s": r.torque_lag_s,
+         **{f"{k}_pct": 100.0 * v for k, v in r.gate.condition_fractions().items()}}
+        for r in replays
+    ]
+    result = {"replays": replays, "failures": failures, "estimates": estimates, "table": table2(estimates),
+              "gate": pd.DataFrame(gate_rows), "figures": figures, "config": config}
     target = output / "replay"
-    argv = ["replay", str(samples / "manifest.csv"), "--vehicle", str(samples / "vehicle.toml"),
-            "--friction", str(state["friction"]), "--inertia", str(state["inertia"]), "-o", str(target),
-            "--force", "--json"]
-    if args.workers:
-        argv += ["--workers", str(args.workers)]
-    status, stdout = _run_command(pipelines_main, argv)
-    if status not in (0, 1):  # 1: some logs failed, reported in the output
-        return StageResult("replay", FAILED, message=f"`pipelines replay ...` exited {status}")
-    data = _json_from(stdout)
+    command = (f"pipelines replay {samples / 'manifest.csv'} --vehicle {inputs['vehicle']} --friction "
+               f"{inputs['friction']} --inertia {inputs['inertia']} -o {target}  (run by pipelines demo, {outcome.where})")
+    write_outputs(target, result, inputs, gate_path, config, command)
+    data = json_summary(result)
     state["replay"] = target
-    table_rows = data.get("table", []) if isinstance(data, dict) else []
-    section = HtmlReport("Replay: mass estimation, Table 2")
-    console = []
-    if table_rows:
-        table = pd.DataFrame(table_rows)
-        section.add_table(table, caption="Table 2: estimation accuracy per load", float_format=".2f")
-        console = ["  Table 2:", *("    " + line for line in _format_rows(table))]
-    tests = data.get("tests", []) if isinstance(data, dict) else []
-    if tests:
-        section.add_table(pd.DataFrame(tests), caption="Per test", float_format=".2f")
-    with section.details("Fig. 3-style plots per log"):
-        for caption, png in _png_figures(target / "figures"):
-            section.add_figure(png, caption=caption)
-    return StageResult("replay", DONE if status == 0 else FAILED,
-                       message="Table 2 written" if status == 0 else "some logs failed (see the per-test table)",
+    header = {name: f"{path} sha256 {sha256_file(path)[:16]}" for name, path in inputs.items()}
+    section = build_report(result["table"], estimates, result["gate"], config.gate.to_dict(), figures, header, command)
+    section.title = "Replay: mass estimation, Table 2"
+    table = pd.DataFrame(data["table"])
+    console = [f"  {len(replays)} of {len(tasks)} logs replayed ({outcome.where}, "
+               f"{outcome.n_from_journal} from the journal)"]
+    if not table.empty:
+        columns = [c for c in ("estimator", "total_mass_kg", "extra_load_kg", "n_tests", "estimate_avg_kg",
+                               "avg_error_pct", "min_abs_error_pct", "max_abs_error_pct") if c in table.columns]
+        console += ["  Table 2 (per estimator and load):", *("    " + line for line in _format_rows(table[columns]))]
+    for failure in failures:
+        console.append(f"  failed: {failure.log}: {failure.reason}")
+    return StageResult("replay", DONE if not failures else FAILED,
+                       message=(f"{len(replays)} logs, Table 2 in {target.relative_to(output)}" if not failures else
+                                f"{len(failures)} of {len(tasks)} logs failed (listed in the report)"),
                        data=data, section=section, console=console)
 
 

@@ -19,6 +19,8 @@ needed (multiplexed or truncated frames), then float64.
 
 from __future__ import annotations
 
+import sys
+import types
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -251,6 +253,41 @@ def _count_unselected(message: Message, raw_by_name: dict, valid_by_name: dict, 
     return count
 
 
+def j1939_pgn(frame_id):
+    """SAE J1939-21 parameter group number of a 29-bit ID (scalar or array).
+
+    PGN = bits 8-25 of the ID (EDP, DP, PDU format, PDU specific); for PDU1 formats (PF < 240)
+    the PDU-specific byte is a destination address, not part of the PGN.
+    """
+    pdu_format = (frame_id >> 16) & 0xFF
+    return np.where(pdu_format < 240, (frame_id >> 8) & 0x3FF00, (frame_id >> 8) & 0x3FFFF)
+
+
+def _match_j1939(frames: Frames, messages: list[Message], matched: np.ndarray, codes: np.ndarray) -> None:
+    """Give frames of no exact ID the code of the J1939 message (DBC protocol j1939) of their PGN.
+
+    J1939 DBCs define a message once, with one priority and source address, while ECUs send it
+    with their own: as asammdf's ``extract_bus_logging`` does, a frame matches by PGN.
+    An exact ID match (done before) wins.
+    """
+    by_pgn: dict[int, int] = {}
+    for code, message in enumerate(messages):
+        if message.is_extended_frame and message.protocol == "j1939":
+            by_pgn.setdefault(int(j1939_pgn(np.int64(message.frame_id))), code)
+    if not by_pgn:
+        return
+    candidates = np.flatnonzero(~matched & frames.is_extended)
+    if len(candidates) == 0:
+        return
+    pgn_keys = np.array(sorted(by_pgn), np.int64)
+    pgn_codes = np.array([by_pgn[int(key)] for key in pgn_keys], codes.dtype)
+    pgn = j1939_pgn(frames.frame_id[candidates].astype(np.int64))
+    position = np.minimum(np.searchsorted(pgn_keys, pgn), len(pgn_keys) - 1)
+    hit = pgn_keys[position] == pgn
+    codes[candidates[hit]] = pgn_codes[position[hit]]
+    matched[candidates[hit]] = True
+
+
 def _bus_mask(frames: Frames, bus: int | Iterable[int] | None) -> np.ndarray | None:
     if bus is None:
         return None
@@ -309,6 +346,7 @@ def decode(
         matched = np.zeros(len(keys), bool)
     code_type = np.int16 if unknown_code < np.iinfo(np.int16).max else np.int32
     codes = np.where(matched, position, unknown_code).astype(code_type)
+    _match_j1939(frames, ordered_messages, matched, codes)
     order = np.argsort(codes, kind="stable")
     counts = np.bincount(codes, minlength=unknown_code + 1)
     starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
@@ -340,3 +378,15 @@ def decode(
 def decode_report(frames: Frames, dbc: Database, bus: int | Iterable[int] | None = None) -> DecodeReport:
     """The :class:`DecodeReport` of ``decode(frames, dbc, bus)`` (frames counted, none decoded)."""
     return decode(frames, dbc, bus=bus, messages=()).report
+
+
+class _CallableModule(types.ModuleType):
+    """``logtools.decode`` names both this module and its function: once the module is imported,
+    Python binds the package attribute to the module, shadowing the lazily exported function.
+    Calling the module calls the function, so ``logtools.decode(...)`` works either way."""
+
+    def __call__(self, *args, **kwargs):
+        return decode(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

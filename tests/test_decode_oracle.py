@@ -271,3 +271,55 @@ def test_signal_past_the_message_end_is_nan_not_a_crash():
     table = decode(make_frames([0x123], [False], [payload]), Database(messages=[message], strict=False))["M"]
     assert table["INSIDE"].iloc[0] == 1  # Reference: byte 0 of the payload
     assert np.isnan(table["OUTSIDE"].iloc[0])
+
+
+@pytest.mark.filterwarnings("ignore:The inplace keyword")  # inside asammdf, pandas 3
+def test_j1939_frames_match_by_pgn_like_asammdf(reference_dir):
+    # Reference: asammdf 8 MDF.extract_bus_logging on the real CANedge J1939 truck log with its
+    # DBC (EEC1 EngineSpeed, CCVS1 WheelBasedVehicleSpeed): asammdf matches J1939 frames by PGN
+    # whatever their priority and source address; values exact, times to 1e-9 s after aligning
+    # the first sample (the two readers may count time from different origins).
+    from asammdf import MDF
+
+    from logtools import read_frames
+    from logtools.dbc import load_dbc
+
+    folder = reference_dir / "logs" / "css-canedge-mf4"
+    log = folder / "other__asammdf-basics__input__00000001.MF4"
+    dbc_path = folder / "other__asammdf-basics__input__CSS-Electronics-SAE-J1939-DEMO.dbc"
+    decoded = decode(read_frames(log), load_dbc(dbc_path))
+    extracted = MDF(log).extract_bus_logging({"CAN": [(str(dbc_path), 0)]})
+    theirs = {}
+    for group in extracted.iter_groups():
+        for column in group.columns:
+            theirs[column] = group[column]
+    for message, signal in (("EEC1", "EngineSpeed"), ("CCVS1", "WheelBasedVehicleSpeed")):
+        ours = decoded[message][signal]
+        reference = theirs[signal]
+        assert len(ours) == len(reference) > 3000
+        np.testing.assert_array_equal(ours.to_numpy(float), reference.to_numpy(float))
+        ours_time = ours.index.to_numpy() - ours.index[0]
+        reference_time = reference.index.to_numpy() - reference.index[0]
+        np.testing.assert_allclose(ours_time, reference_time, rtol=0, atol=1e-9)
+    # (the truck is parked with the engine off in this log: both signals are 0 throughout, so
+    # this test checks the PGN matching and timing; the values are checked by the tests above)
+
+
+def test_j1939_pgn_matching_ignores_priority_and_source_address(reference_dir):
+    # Reference: SAE J1939-21 ID layout (priority bits 26-28, PGN bits 8-25, source address bits
+    # 0-7); values: cantools Message.decode of the same payload.
+    from logtools.dbc import load_dbc
+
+    folder = reference_dir / "logs" / "css-canedge-mf4"
+    database = load_dbc(folder / "other__asammdf-basics__input__CSS-Electronics-SAE-J1939-DEMO.dbc")
+    ccvs1 = database.get_message_by_name("CCVS1")  # 0x18FEF1FE: priority 6, PGN 0xFEF1, SA 0xFE
+    payloads = [bytes([0, 0x20, 0x1C, 0, 0, 0, 0, 0]), bytes([0, 0x80, 0x25, 0, 0, 0, 0, 0])]
+    # priority 6 from SA 0x00, priority 3 from SA 0x17, and a different PGN (0xFEF2) that must not match
+    frames = make_frames([0x18FEF100, 0x0CFEF117, 0x18FEF200], [True] * 3, [*payloads, payloads[0]])
+    decoded = decode(frames, database)
+    table = decoded["CCVS1"]
+    assert len(table) == 2
+    for row, payload in enumerate(payloads):
+        expected = ccvs1.decode(payload, decode_choices=False)
+        assert values_equal(expected["WheelBasedVehicleSpeed"], table["WheelBasedVehicleSpeed"].iloc[row])
+    assert decoded.report.unknown_frames == {(0x18FEF200, True): 1}

@@ -169,3 +169,25 @@ def test_cli_writes_and_refuses_to_overwrite(tmp_path, capsys):
     assert (out / "truth" / "cruise_g1_10kmh_a.json").is_file() and (out / "vehicle.toml").is_file()
     assert pipelines_main(["simulate", "--seed", "3", "--small", "-o", str(out)]) == 2
     assert "pass --force" in capsys.readouterr().err
+
+
+def test_accelerometer_reads_gravity_on_a_grade(vehicle, dbc, tmp_path):
+    """Glossary contract: the accelerometer reads a_x + g sin(grade).  Steady cruise up a 3 % grade:
+    mean reading minus the sidecar's bias = g sin(atan 0.03) within 0.005 m/s^2 (noise 0.03 m/s^2
+    over 700 samples, quantisation 0.01 m/s^2), while the wheel speeds stay constant."""
+    result = simulate(vehicle, manoeuvres.cruise(3, 45 / 3.6, duration_s=10.0, grade=0.03), 0.0, seed=10,
+                      with_truth=False)
+    log = _through_log(result, dbc, tmp_path / "grade.blf").loc[3.0:]
+    reading = log["longitudinal_acceleration"].mean() - result.sensor_effects["accelerometer_bias_mps2"]
+    assert reading == pytest.approx(9.80665 * np.sin(np.arctan(0.03)), abs=5e-3)
+    assert np.ptp(log["wheel_speed_rear_left"].rolling(50).mean().dropna()) < 0.05
+
+
+def test_grade_and_wind_flip_with_direction():
+    """Driving the same road the other way: grade(s) -> -grade(L - s), head wind -> -head wind."""
+    road = manoeuvres.GradeProfile((0.0, 100.0, 300.0), (0.01, -0.02, 0.03))
+    forward = manoeuvres.cruise(3, 12.0, grade=road, head_wind_mps=2.0)
+    backward = manoeuvres.cruise(3, 12.0, grade=road, head_wind_mps=2.0, direction=-1)
+    s = np.linspace(0.0, 300.0, 31)
+    assert np.allclose(backward.grade.at(s), -road.at(300.0 - s))
+    assert forward.head_wind_mps == 2.0 and backward.head_wind_mps == -2.0

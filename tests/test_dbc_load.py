@@ -20,16 +20,30 @@ def test_every_opendbc_file_loads(reference_dir):
     assert len(paths) >= 26
     databases = opendbc_databases()
     assert set(databases) == {path.name for path in paths}
-    refused_by_cantools = 0
     for path in paths:
         assert databases[path.name].messages, path.name
-        try:
-            cantools.database.load_file(path, strict=True)
-        except Exception:
-            refused_by_cantools += 1
-    # Reference: the reference README (cantools 45.1 refuses many opendbc files strictly);
-    # of the 26 files here, 24 fail cantools' strict load.  We must load them all.
-    assert refused_by_cantools >= 20
+    # Reference: the reference README -- cantools 45.1 refuses these outright (a comment without a
+    # signal name, 29-bit IDs without bit 31, VAL_ for absent signals, an ID that is no CAN ID).
+    for name in (
+        "acura_ilx_2016_can_generated.dbc",
+        "honda_crv_ex_2017_body_generated.dbc",
+        "hyundai_palisade_2023_generated.dbc",
+        "toyota_2017_ref_pt.dbc",
+    ):
+        with pytest.raises(Exception):  # noqa: B017 - cantools raises several unrelated types
+            cantools.database.load_file(OPENDBC_DIR / name, strict=False)
+        assert databases[name].logtools_repairs, name
+    repaired = [name for name, database in databases.items() if database.logtools_repairs]
+    assert len(repaired) == 24  # all but hyundai_kia_generic.dbc and vw_mqb_2010.dbc, which are clean
+    assert {r.kind for database in databases.values() for r in database.logtools_repairs} == {
+        "comment_without_signal",
+        "comment_without_object",
+        "extended_id_flag",
+        "invalid_frame_id",
+        "value_table_without_signal",
+        "overlapping_signals",
+        "signal_past_message_end",
+    }
 
 
 def test_repairs_keep_signal_layouts(reference_dir):

@@ -418,6 +418,13 @@ def _do_demo(args: argparse.Namespace) -> int:
 
     stages: list[StageResult] = []
     state: dict[str, Path] = {}
+    # a stage left out with --stages leaves its earlier output in place for the later stages
+    for key, stage, path in (("friction", "friction", output / "calibration" / "friction.toml"),
+                             ("inertia", "inertia", output / "calibration" / "inertia.toml"),
+                             ("replay", "replay", output / "replay" / "estimates.csv")):
+        if stage not in args.stages and path.is_file():
+            state[key] = path if key != "replay" else path.parent
+            _say(f"  using the earlier {path.relative_to(output)}")
     runners: list[tuple[str, Callable[[], StageResult]]] = [
         ("decode", lambda: _stage_decode(args, samples, manifest, output)),
         *((name, (lambda run=run: run(args, samples, manifest, output, state))) for name, run in STAGES),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ def _course_deviation(result: SimulationResult, course: LaneChangeCourse) -> flo
 
 def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeuvre) -> CaseMetrics:
     """Pass/fail with the reason, and the metrics, of ``result`` for ``manoeuvre``."""
-    common = dict(maneuver=manoeuvre.name, yaw_rate_rms_error_rad_s=result.yaw_rate_rms_error_rad_s,
+    common: dict[str, Any] = dict(maneuver=manoeuvre.name, yaw_rate_rms_error_rad_s=result.yaw_rate_rms_error_rad_s,
                   peak_sideslip_rad=result.peak_sideslip_rad, brake_energy_J=result.brake_energy_J,
                   entry_speed_mps=manoeuvre.speed_mps, exit_speed_mps=float(result.column("vx")[-1]))
     course = LaneChangeCourse(plant.vehicle_width_m)
@@ -120,7 +121,7 @@ def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeu
                        amplitude_rad=manoeuvre.amplitude_rad, lateral_offset_reached_m=reached, **common)
 
 
-def _evaluate_sine_with_dwell(result: SimulationResult, manoeuvre: Manoeuvre, common: dict) -> CaseMetrics:
+def _evaluate_sine_with_dwell(result: SimulationResult, manoeuvre: Manoeuvre, common: dict[str, Any]) -> CaseMetrics:
     """FMVSS 126 S5.2: yaw rate at COS + 1.0 s <= 35 % and at COS + 1.75 s <= 20 % of the first peak;
     S5.3: lateral displacement >= 1.83 m at BOS + 1.07 s (judged for amplitudes >= 5A; reported always)."""
     t = result.column("time")

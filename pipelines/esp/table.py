@@ -142,9 +142,10 @@ class GainTable:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "gain table") -> GainTable:
         try:
-            entries = tuple(GainTableEntry(**{k: (int(v) if k == "evaluations" else float(v))
-                                              for k, v in e.items() if k in GainTableEntry.__dataclass_fields__})
-                            for e in data["entry"])
+            fields = GainTableEntry.__dataclass_fields__
+            rows: list[dict[str, Any]] = [{k: (int(v) if k == "evaluations" else float(v))
+                                           for k, v in e.items() if k in fields} for e in data["entry"]]
+            entries = tuple(GainTableEntry(**row) for row in rows)
             options = TableOptions(**{k: v for k, v in data.get("options", {}).items()
                                       if k in TableOptions.__dataclass_fields__})
             return cls(vehicle=str(data["vehicle"]), curb_mass_kg=float(data["curb_mass_kg"]), entries=entries,

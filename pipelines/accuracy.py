@@ -91,6 +91,51 @@ def table2(estimates: pd.DataFrame, targets: Targets = Targets()) -> pd.DataFram
     return pd.DataFrame(rows, columns=TABLE2_COLUMNS)
 
 
+def pooled_early_errors(
+    traces: dict[str, pd.DataFrame], manifest: pd.DataFrame, estimators: Sequence[str], gated_s: float = 10.0
+) -> pd.DataFrame:
+    """The running estimate after ``gated_s`` [s] of gated driving when one load's drives are chained.
+
+    A single launch passes the Table 1 gate for only a few seconds, so the 10 s target is measured
+    the way a car meets it: the logs of one extra load, in manifest order, are replayed as one
+    drive (each estimator fitted on their chained eq. 5 regressions) and the running estimate is
+    read when the gated time reaches ``gated_s``.
+
+    Returns:
+        rows {estimator, extra_load_kg, true_mass_kg, n_logs, gated_s, early_estimate_kg, early_error_pct}.
+    """
+    from pipelines.replay import early_estimate, make_estimator
+
+    rows = []
+    info = manifest.set_index("log")
+    for load, group in manifest.groupby("extra_load_kg", sort=True):
+        logs = [log for log in group["log"] if log in traces]
+        if not logs:
+            continue
+        true_mass = float(info.loc[logs, "true_mass_kg"].astype(float).mean())
+        pieces, offset_s, window_offset = [], 0.0, 0
+        for log in logs:
+            trace = traces[log]
+            time_s = trace.index.to_numpy(dtype=float)
+            piece = trace[["force_N", "regressor_mps2", "wheel_regressor_mps2", "gated", "window"]].copy()
+            piece.index = pd.Index(time_s - time_s[0] + offset_s, name="time_s")
+            piece["window"] = np.where(piece["window"] >= 0, piece["window"] + window_offset, -1)
+            window_offset = int(piece["window"].max()) + 1 if (piece["window"] >= 0).any() else window_offset
+            offset_s = float(piece.index[-1]) + 0.01
+            pieces.append(piece)
+        chained = pd.concat(pieces)
+        gated = chained["gated"].to_numpy(dtype=bool)
+        period = float(np.median(np.diff(chained.index.to_numpy(dtype=float))))
+        for name in estimators:
+            estimator = make_estimator(name).fit(chained)
+            early = early_estimate(estimator.trace_, gated, period, gated_s)
+            rows.append({"estimator": name, "extra_load_kg": float(load), "true_mass_kg": true_mass,
+                         "n_logs": len(logs), "gated_s": float(gated.sum()) * period, "early_estimate_kg": early,
+                         "early_error_pct": 100.0 * (early - true_mass) / true_mass})
+    return pd.DataFrame(rows, columns=["estimator", "extra_load_kg", "true_mass_kg", "n_logs", "gated_s",
+                                       "early_estimate_kg", "early_error_pct"])
+
+
 def table2_markdown(table: pd.DataFrame) -> str:
     """Table 2 as GitHub Markdown, one table per estimator."""
     lines = []
@@ -161,6 +206,7 @@ def build_report(
     figures: dict[str, bytes],
     header: dict[str, str] | None = None,
     command: str = "",
+    pooled: pd.DataFrame | None = None,
 ) -> HtmlReport:
     """The Table 2 report page: per-estimator Table 2, the paper's table, gate figures, failures, Fig. 3s."""
     report = HtmlReport("Mass estimation accuracy (Table 2 per estimator)", header=header)
@@ -174,6 +220,10 @@ def build_report(
     for estimator, group in table.groupby("estimator", sort=False):
         report.add_table(group.drop(columns="estimator"), caption=f"{estimator}", float_format=".2f", index=False)
     report.add_table(PAPER_TABLE2, caption="The paper's Table 2 (field test)", float_format=".1f", index=False)
+    if pooled is not None and len(pooled):
+        report.add_paragraph("After 10 s of gated driving, one load's drives chained (a single launch is gated "
+                             "for a few seconds only):")
+        report.add_table(pooled, caption="Running estimate after 10 s gated", float_format=".2f", index=False)
     report.add_heading("Gate")
     report.add_table(pd.DataFrame({"threshold": list(gate_config), "value": list(gate_config.values())}),
                      caption="Gate thresholds used", index=False)

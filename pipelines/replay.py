@@ -190,7 +190,7 @@ def replay_log(
         trace[name] = df[name].to_numpy(dtype=float)
     for name in ("speed_mps", "speed_ratio", "wheel_acceleration_mps2", "accelerometer_mps2",
                  "traction_force_N", "inertia_force_N", "friction_force_N", "aero_force_N",
-                 "force_N", "regressor_mps2"):
+                 "force_N", "regressor_mps2", "wheel_regressor_mps2"):
         trace[name] = regression[name].to_numpy()
     trace["gated"] = regression["gated"].to_numpy()
     trace["window"] = regression["window"].to_numpy()

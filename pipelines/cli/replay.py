@@ -177,7 +177,7 @@ def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, f
     log is recorded with its reason, not raised."""
     from tqdm import tqdm
 
-    from pipelines.accuracy import figure_png, mass_figure, table2
+    from pipelines.accuracy import figure_png, mass_figure, pooled_early_errors, table2
     from pipelines.estimation.base import EstimationError
     from pipelines.replay import LogFailure, estimate_rows, replay_log
 
@@ -197,6 +197,8 @@ def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, f
             pngs[log] = figure_png(figure)
     estimates = estimate_rows(replays, selected, failures)
     table = table2(estimates)
+    pooled = pooled_early_errors({r.log: r.trace for r in replays}, selected, config.estimators,
+                                 config.early_gated_s) if replays and selected["true_mass_kg"].notna().any() else None
     gate_rows = [
         {"log": r.log, "duration_s": r.gate.duration_s, "gated_s": r.gate.gated_s,
          "gated_pct": 100.0 * r.gate.gated_s / r.gate.duration_s if r.gate.duration_s else 0.0,
@@ -205,7 +207,7 @@ def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, f
         for r in replays
     ]
     return {"replays": replays, "failures": failures, "estimates": estimates, "table": table,
-            "gate": pd.DataFrame(gate_rows), "figures": pngs, "config": config}
+            "gate": pd.DataFrame(gate_rows), "figures": pngs, "config": config, "pooled": pooled}
 
 
 def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path], gate_path: Path, config,
@@ -250,7 +252,14 @@ def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path],
     if len(failed):
         markdown += ["## Failed logs", "", *[f"- {r.log}: {r.reason}" for r in failed.itertuples()], ""]
     atomic_write_text(output / "table2.md", "\n".join(markdown))
-    report = build_report(table, estimates, result["gate"], gate_config, result["figures"], header, command)
+    pooled = result.get("pooled")
+    if pooled is not None:
+        atomic_write_text(output / "early10s.csv", pooled.to_csv(index=False))
+        markdown += ["## Running estimate after 10 s of gated driving (one load's drives chained)", "",
+                     _markdown_table(pooled), ""]
+        atomic_write_text(output / "table2.md", "\n".join(markdown))
+    report = build_report(table, estimates, result["gate"], gate_config, result["figures"], header, command,
+                          pooled)
     atomic_write_text(output / "table2.html", report.to_html())
     atomic_write_text(output / "summary.json",
                       json.dumps(json_summary(result), indent=2, allow_nan=False, default=_json_default) + "\n")
@@ -293,7 +302,9 @@ def json_summary(result: dict[str, Any]) -> dict[str, Any]:
     ]
     table = [{key: _clean(value) for key, value in row.items()} for row in result["table"].to_dict("records")]
     failed = [{"log": f.log, "reason": f.reason} for f in result["failures"]]
-    return {"tests": tests, "table": table, "failed": failed,
+    pooled = result.get("pooled")
+    early = [] if pooled is None else [{k: _clean(v) for k, v in row.items()} for row in pooled.to_dict("records")]
+    return {"tests": tests, "table": table, "failed": failed, "early_10s": early,
             "gate": {k: _clean(v) for k, v in result["config"].gate.to_dict().items()}}
 
 

@@ -124,6 +124,11 @@ def _schedule(duration_s: float) -> dict[str, np.ndarray]:
     }
 
 
+def _check_gear(gear: int, allowed: range = range(1, 7)) -> None:
+    if gear not in allowed:
+        raise ValueError(f"gear must be one of {list(allowed)}, got {gear}")
+
+
 def _road(grade: GradeProfile | float, head_wind_mps: float, direction: int) -> tuple[GradeProfile, float]:
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction}")
@@ -150,6 +155,7 @@ def coastdown(start_speed_mps: float = 122.0 / 3.6, end_speed_mps: float = 14.0 
 def cruise(gear: int, speed_mps: float, duration_s: float = 20.0, grade: GradeProfile | float = 0.0,
            head_wind_mps: float = 0.0, direction: int = 1, name: str = "cruise") -> Manoeuvre:
     """Steady cruise in a held ``gear`` at ``speed_mps`` [m/s] (driver PI controller on the throttle)."""
+    _check_gear(gear)
     s = _schedule(duration_s)
     s["speed_ref_mps"][:] = speed_mps
     s["gear_command"][:] = gear
@@ -168,6 +174,9 @@ def constant_acceleration(gear: int, acceleration_mps2: float, start_speed_mps: 
     Steady at the start speed for ``settle_s`` [s], the ramp, then ``hold_s`` [s] at the end speed.
     The lock-up clutch is kept open (known converter state) unless ``lockup_inhibit`` is False.
     """
+    _check_gear(gear)
+    if acceleration_mps2 <= 0.0 or end_speed_mps <= start_speed_mps:
+        raise ValueError("constant_acceleration needs acceleration_mps2 > 0 and end_speed_mps > start_speed_mps")
     ramp_s = (end_speed_mps - start_speed_mps) / acceleration_mps2
     duration = settle_s + ramp_s + hold_s
     s = _schedule(duration)

@@ -88,9 +88,11 @@ def _initial_state(vehicle: TrueVehicle, manoeuvre: Manoeuvre, mass_kg: float) -
     init[INIT["T_E"]] = idle_torque
     init[INIT["idle_integral"]] = (idle_torque - t_closed) / (t_full - t_closed)
     if gear > 0 and v > 0.5:
-        theta = float(np.arctan(manoeuvre.grade.at(0.0)))
-        point = steady_cruise(vehicle, gear, v, mass_kg, grade=float(np.tan(theta)),
-                              head_wind_mps=manoeuvre.head_wind_mps)
+        try:
+            point = steady_cruise(vehicle, gear, v, mass_kg, grade=float(manoeuvre.grade.at(0.0)),
+                                  head_wind_mps=manoeuvre.head_wind_mps)
+        except ValueError:  # no steady drive point (steep downhill, open converter): start at idle
+            return init
         init[INIT["w_E"]] = point["engine_speed_rad_s"]
         init[INIT["w_T"]] = point["turbine_speed_rad_s"]
         init[INIT["w_d"]] = point["wheel_speed_rad_s"]

@@ -133,3 +133,16 @@ def test_truth_sidecar_road_load_and_friction(vehicle):
     assert heavy["c_N_per_mps2"] == pytest.approx(light["c_N_per_mps2"], rel=2e-2)
     for entry in friction_truth(vehicle).values():
         assert np.all(np.asarray(entry["force_N"]) > 0) and np.all(np.diff(entry["force_N"]) > 0)
+
+
+def test_fixed_step_is_converged(vehicle):
+    """Integrator error: a launch (with shifts and lock-up) at 1 ms vs 0.25 ms; speed within 0.01 m/s
+    (0.1 % of 14 m/s), engine speed within 2 rad/s during shifts, distance within 0.1 %."""
+    run = manoeuvres.launch()
+    coarse = run_plant(vehicle, run, 2110.0, step_s=0.001)
+    fine = run_plant(vehicle, run, 2110.0, step_s=0.00025, record_every=4)
+    t = coarse["time_s"].to_numpy()
+    for column, tolerance in (("speed_mps", 0.01), ("engine_speed_rad_s", 2.0)):
+        reference = np.interp(t, fine["time_s"].to_numpy(), fine[column].to_numpy())
+        assert np.max(np.abs(coarse[column].to_numpy() - reference)) < tolerance, column
+    assert coarse["distance_m"].iloc[-1] == pytest.approx(fine["distance_m"].iloc[-1], rel=1e-3)

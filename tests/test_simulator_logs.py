@@ -191,3 +191,13 @@ def test_grade_and_wind_flip_with_direction():
     s = np.linspace(0.0, 300.0, 31)
     assert np.allclose(backward.grade.at(s), -road.at(300.0 - s))
     assert forward.head_wind_mps == 2.0 and backward.head_wind_mps == -2.0
+
+
+def test_committed_data_sheet_dbc_and_signal_map_are_the_code_s(samples_dir, vehicle):
+    """data_samples/vehicle.toml is the simulator's data sheet; DBC and signal map are the package's files."""
+    from calib.vehicle import VehicleDataSheet
+    from logtools.io import read_toml
+
+    assert VehicleDataSheet.from_dict(read_toml(samples_dir / "vehicle.toml")) == vehicle.data_sheet()
+    assert (samples_dir / "vehicle.dbc").read_bytes() == DBC_PATH.read_bytes()
+    assert (samples_dir / "signal_map.toml").read_bytes() == SIGNAL_MAP_PATH.read_bytes()

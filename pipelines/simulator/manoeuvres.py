@@ -62,7 +62,7 @@ class GradeProfile:
 
     def at(self, distance_m: np.ndarray | float) -> np.ndarray:
         """Grade [1] at distance [m]."""
-        return np.interp(distance_m, self.distance_m, self.grade)
+        return np.asarray(np.interp(distance_m, self.distance_m, self.grade))
 
     def summary(self) -> dict[str, Any]:
         grades = np.asarray(self.grade)
@@ -111,7 +111,7 @@ class Manoeuvre:
         return self.mode.size * CONTROL_STEP_S
 
 
-def _schedule(duration_s: float) -> dict[str, np.ndarray]:
+def _schedule(duration_s: float) -> dict[str, Any]:
     n = round(duration_s / CONTROL_STEP_S)
     return {
         "mode": np.full(n, SPEED_TRACKING, np.int8),

@@ -148,7 +148,7 @@ def friction_truth(vehicle: TrueVehicle) -> dict[str, dict[str, list[float]]]:
 def friction_force_truth(vehicle: TrueVehicle, gear: int, speed_mps: np.ndarray | float) -> np.ndarray:
     """True friction loss [N] in ``gear``, linear in speed between the stated points, held beyond."""
     entry = friction_truth(vehicle)[str(gear)]
-    return np.interp(speed_mps, entry["speed_mps"], entry["force_N"])
+    return np.asarray(np.interp(speed_mps, entry["speed_mps"], entry["force_N"]))
 
 
 @lru_cache(maxsize=8)

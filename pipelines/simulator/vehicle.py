@@ -15,6 +15,7 @@ paper's vehicle); they are plausible, not any one car's.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -282,7 +283,7 @@ class TrueVehicle:
         """i_TM i_FD of a forward gear [1]."""
         return self.transmission.gear_ratios[gear - 1] * self.transmission.final_drive_ratio
 
-    def with_changes(self, **blocks: object) -> TrueVehicle:
+    def with_changes(self, **blocks: Any) -> TrueVehicle:
         """A copy with whole parameter blocks replaced (e.g. ``sensors=...``)."""
         return replace(self, **blocks)
 

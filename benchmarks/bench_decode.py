@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -170,6 +171,7 @@ def main() -> None:
               + f" in {time.perf_counter() - start:.1f} s")
         print(f"baseline timed on the first {args.baseline_frames:,} frames and extrapolated to the whole log; "
               f"each case in its own process, best of {args.rounds} x {args.repeat} runs\n")
+        load_start = os.getloadavg()[0]
         header = f"{'format':8} {'case':48} {'time [s]':>9} {'M frames/s':>10} {'peak MB':>8} {'ratio':>7}"
         print(header)
         print("-" * len(header))
@@ -207,7 +209,8 @@ def main() -> None:
             if kind == "mf4":
                 ratio = measured["baseline"]["seconds"] / measured["ours"]["seconds"]
                 print(f"{'':8} {'(ours vs the per-frame baseline)':48} {'':9} {'':10} {'':8} {ratio:6.1f}x")
-        print("\nratio: baseline time / this case's time (for MF4 ours: asammdf time / ours)")
+        print(f"\nload average (1 min) at start {load_start:.1f}, at end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        print("ratio: baseline time / this case's time (for MF4 ours: asammdf time / ours)")
 
 
 if __name__ == "__main__":

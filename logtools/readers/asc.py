@@ -65,16 +65,17 @@ def _is_space(c: int) -> bool:
     return c == 32 or c == 9
 
 
+# Value of each byte as a digit of base 16, -1 if it is none (a table: no branches in the hot loop).
+_HEX_TABLE = np.full(256, -1, np.int16)
+for _value, _char in enumerate(b"0123456789ABCDEF"):
+    _HEX_TABLE[_char] = _value
+    _HEX_TABLE[bytes([_char]).lower()[0]] = _value
+
+
 @numba.njit(cache=True, inline="always")
 def _digit(c: int, base: int) -> int:
-    if 48 <= c <= 57:
-        return c - 48
-    if base == 16:
-        if 65 <= c <= 70:
-            return c - 55
-        if 97 <= c <= 102:
-            return c - 87
-    return -1
+    d = _HEX_TABLE[c]
+    return d if d < base else -1
 
 
 @numba.njit(cache=True)

@@ -134,3 +134,15 @@ def test_esp_bad_gain_table_is_a_one_line_error(cli_inputs: dict[str, Path], cap
     assert status == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and "bad.toml" in err and "Traceback" not in err
+
+
+def test_design_plant_takes_rolling_resistance_and_drag_from_the_coastdown_road_load() -> None:
+    # Reference: SAE J2263 road load F = A + B v + C v^2: f_r = A / (m g), c_d A = 2 C / rho, by hand.
+    from calib.results import FrictionCalibration, RoadLoad
+    from calib.vehicle import AIR_DENSITY, STANDARD_GRAVITY
+
+    road = RoadLoad(a_N=180.0, b_N_per_mps=1.5, c_N_per_mps2=0.62, reference_mass_kg=1810.0)
+    plant = design_plant(SHEET, FrictionCalibration(road_load=road, gears=()))
+    assert plant.rolling_resistance_coefficient == pytest.approx(180.0 / (1810.0 * STANDARD_GRAVITY))
+    assert plant.drag_area_m2 == pytest.approx(2 * 0.62 / AIR_DENSITY)
+    assert plant.tire_front == design_plant(SHEET).tire_front  # tires stay generic: never the hidden truth

@@ -38,6 +38,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     estimate.add_argument("--mass-estimate", type=Path,
                           help="replay output folder or its estimates.csv (mean of the ok estimates at --load)")
     estimate.add_argument("--mass", type=float, help="estimated total mass [kg] (default: the true mass)")
+    parser.add_argument("--estimator", default="paper",
+                        help="which replay estimator's estimates to use (default paper; any if absent)")
     parser.add_argument("--maneuver", choices=("dlc", "iso3888-2", "sine-dwell"), help="manoeuvre of one case")
     parser.add_argument("--lac", choices=("on", "off"), default="on", help="load-adaptive control (default on)")
     parser.add_argument("--esp", choices=("on", "off"), default="on", help="ESP (default on)")
@@ -68,11 +70,12 @@ def mass_estimates_from(path: Path) -> pd.DataFrame:
     return frame.rename(columns={value: "estimate_kg"})
 
 
-def estimate_for_load(frame: pd.DataFrame, load_kg: float, source: str) -> float:
-    """Mean estimate of the logs driven with ``load_kg`` (all rows when the file has no load column)."""
+def estimate_for_load(frame: pd.DataFrame, load_kg: float, source: str, estimator: str = "paper") -> float:
+    """Mean estimate of ``estimator`` over the logs driven with ``load_kg`` (all rows when the file has
+    no load column; the first estimator in name order when ``estimator`` is not in the file)."""
     rows = frame
     if "estimator" in rows.columns and rows["estimator"].nunique() > 1:
-        preferred = "paper" if "paper" in set(rows["estimator"]) else sorted(rows["estimator"])[0]
+        preferred = estimator if estimator in set(rows["estimator"]) else sorted(rows["estimator"])[0]
         rows = rows[rows["estimator"] == preferred]
     if "extra_load_kg" in rows.columns:
         rows = rows[np.isclose(pd.to_numeric(rows["extra_load_kg"], errors="coerce"), load_kg)]
@@ -160,7 +163,7 @@ def _do_esp(args: argparse.Namespace) -> int:
     matrix = args.matrix or (args.load is None and args.maneuver is None)
     if matrix:
         loads = (0.0, 500.0) if args.load is None else (0.0, args.load)
-        guesses = ({load: estimate_for_load(estimates, load, str(args.mass_estimate)) for load in loads}
+        guesses = ({load: estimate_for_load(estimates, load, str(args.mass_estimate), args.estimator) for load in loads}
                    if estimates is not None else None)
         specs = matrix_specs(loads, mass_estimates=guesses, speed_mps=speed)
         specs = [s.__class__(**{**s.__dict__, "road_friction": args.friction_coefficient,
@@ -176,7 +179,7 @@ def _do_esp(args: argparse.Namespace) -> int:
         if args.mass is not None:
             mass_estimate = args.mass
         elif estimates is not None:
-            mass_estimate = estimate_for_load(estimates, args.load, str(args.mass_estimate))
+            mass_estimate = estimate_for_load(estimates, args.load, str(args.mass_estimate), args.estimator)
         else:
             mass_estimate = None
         spec = CaseSpec(load_kg=args.load, esp=args.esp == "on", lac=args.lac == "on", maneuver=args.maneuver,

@@ -59,7 +59,7 @@ def read_frames(
         raise LogFormatError(
             f"{path}: unknown log suffix {path.suffix!r}; expected one of {', '.join(sorted(SUFFIXES))}"
         )
-    common = {"on_backwards": on_backwards, "allow_truncated": allow_truncated, "duplicates": duplicates}
+    common: dict[str, Any] = {"on_backwards": on_backwards, "allow_truncated": allow_truncated, "duplicates": duplicates}
     if kind == "candump":
         from logtools.readers.candump import read_candump
 

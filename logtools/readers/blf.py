@@ -44,7 +44,7 @@ try:  # isal is an optional accelerator with zlib's API and output
     from isal.isal_zlib import decompress as _decompress
     from isal.isal_zlib import error as _isal_error
 
-    _ZLIB_ERRORS: tuple[type[Exception], ...] = (zlib.error, _isal_error)
+    _ZLIB_ERRORS: tuple[type[BaseException], ...] = (zlib.error, _isal_error)  # type: ignore[assignment]
 except ImportError:  # pragma: no cover - depends on the environment
     _decompress = zlib.decompress
     _ZLIB_ERRORS = (zlib.error,)

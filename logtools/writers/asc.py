@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from logtools.frames import Frames
-from logtools.io import atomic_write
+from logtools.io import atomic_write_bytes
 from logtools.writers._common import hex_payloads
 
 _WEEKDAYS = ("Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun")
@@ -54,4 +54,4 @@ def write_asc(frames: Frames, path: str | Path) -> Path:
         else:
             lines.append(f"{stamp} {bus}  {id_text:<15} Rx   d {n} {payload}")
     text = "\n".join([*head, *lines, "End TriggerBlock", ""]).encode("ascii")
-    return atomic_write(path, lambda stream: stream.write(text))
+    return atomic_write_bytes(path, text)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from logtools.frames import Frames
-from logtools.io import atomic_write
+from logtools.io import atomic_write_bytes
 
 _FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 _FILE_HEADER_SIZE = 144
@@ -104,4 +104,4 @@ def write_blf(frames: Frames, path: str | Path, compression_level: int = 6) -> P
         len(frames), 0, *_systemtime(start_time), *_systemtime(stop_time),
     )  # fmt: skip
     header += b"\x00" * (_FILE_HEADER_SIZE - len(header))
-    return atomic_write(path, lambda stream: (stream.write(header), stream.write(body)))
+    return atomic_write_bytes(path, bytes(header) + bytes(body))

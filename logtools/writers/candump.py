@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from logtools.frames import Frames
-from logtools.io import atomic_write
+from logtools.io import atomic_write_bytes
 from logtools.writers._common import absolute_microseconds, hex_payloads
 
 
@@ -33,4 +33,4 @@ def write_candump(frames: Frames, path: str | Path) -> Path:
         separator = "##0" if is_fd else "#"
         lines.append(f"({sec}.{frac:06d}) {interface[bus]} {id_text}{separator}{payload}\n")
     text = "".join(lines).encode("ascii")
-    return atomic_write(path, lambda stream: stream.write(text))
+    return atomic_write_bytes(path, text)

@@ -18,7 +18,7 @@ import pandas as pd
 
 from logtools.frames import Frames
 from logtools.glossary import GLOSSARY
-from logtools.io import atomic_write
+from logtools.io import atomic_write_bytes
 from logtools.readers.mcap import (
     FRAME_CONVENTION,
     FRAME_ENCODING,
@@ -68,7 +68,7 @@ def write_mcap_frames(frames: Frames, path: str | Path) -> Path:
         info["bus_names"] = json.dumps(names)
     writer.add_metadata("logtools", info)
     writer.finish()
-    return atomic_write(path, lambda stream: stream.write(buffer.getbuffer()))
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def write_mcap_signals(signals: pd.DataFrame, path: str | Path, units: dict[str, str] | None = None) -> Path:
@@ -100,4 +100,4 @@ def write_mcap_signals(signals: pd.DataFrame, path: str | Path, units: dict[str,
         {"convention": SIGNAL_CONVENTION, "start_time_ns": str(start_ns), "source": str(signals.attrs.get("source", ""))},
     )
     writer.finish()
-    return atomic_write(path, lambda stream: stream.write(buffer.getbuffer()))
+    return atomic_write_bytes(path, buffer.getvalue())

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from logtools.frames import Frames
-from logtools.io import atomic_write
+from logtools.io import atomic_write_bytes
 
 _LENGTH_TO_DLC = np.array(
     [n if n <= 8 else 9 + [12, 16, 20, 24, 32, 48, 64].index(n) if n in (12, 16, 20, 24, 32, 48, 64) else 15 for n in range(65)],
@@ -57,7 +57,7 @@ def write_mf4(frames: Frames, path: str | Path, compression: int = 0) -> Path:
     # asammdf needs a seekable named or in-memory file; the bytes then go through atomic_write.
     buffer = io.BytesIO()
     try:
-        mdf.save(buffer, compression=compression)
+        mdf.save(buffer, compression=compression)  # type: ignore[arg-type]
     finally:
         mdf.close()
-    return atomic_write(path, lambda stream: stream.write(buffer.getbuffer()))
+    return atomic_write_bytes(path, buffer.getvalue())

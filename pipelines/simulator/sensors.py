@@ -43,7 +43,6 @@ RESOLUTION_SI: dict[str, float] = {
     "steering_wheel_angle": 0.1 * np.pi / 180.0,
     "brake_pressure": 0.1e5,
 }
-DISCRETE = ("gear", "gear_shift_active", "lockup_engaged", "brake_switch")
 BRAKE_SWITCH_PRESSURE_PA = 1.0e5  # [Pa] pedal switch closes at about 1 bar of master-cylinder pressure
 CANONICAL_ORDER = tuple(name for name in GLOSSARY)
 
@@ -137,13 +136,12 @@ def _quantise(value: np.ndarray, resolution: float) -> np.ndarray:
 
 
 def sensor_frame(model: SensorModel, rate_hz: float = 100.0) -> pd.DataFrame:
-    """The canonical sensor DataFrame at ``rate_hz`` [Hz] (index ``time`` [s], glossary columns, SI)."""
+    """The canonical sensor DataFrame at ``rate_hz`` [Hz] (index ``time_s`` [s], glossary columns, SI)."""
     states = model.states
     end = float(states["time_s"].iloc[-1])
     times = np.arange(0.0, end + 1e-9, 1.0 / rate_hz)
     data = {name: model.values(name, times) for name in CANONICAL_ORDER}
-    frame = pd.DataFrame(data, index=pd.Index(times, name="time"))
-    for name in DISCRETE:
-        frame[name] = frame[name].astype(np.int64)
+    # the layout of logtools.read_log: index time_s [s], float64 columns (flags and gears as 0.0/1.0...)
+    frame = pd.DataFrame(data, index=pd.Index(times, name="time_s"), dtype=np.float64)
     frame.attrs["source"] = "simulator"
     return frame

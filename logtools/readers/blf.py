@@ -18,8 +18,10 @@ Object timestamps are in 10 µs or 1 ns units (object flags 1 or 2) from the hea
 time: ``time_s`` is that offset, ``start_time`` the header's start (UTC).  Bus = the channel
 number as stored (Vector channels start at 1; python-can subtracts 1).
 
-The containers are decompressed with zlib in Python (a few hundred per million frames); the
-object walk is a compiled numba loop.  Damage is an error naming the byte offset and how many
+The containers are inflated one call each (ISA-L's inflate when ``isal`` is installed, else
+zlib; a few hundred containers per million frames); the object walk is a compiled numba loop
+over each container's content in place, and only an object split across two containers is
+copied to be joined.  Damage is an error naming the byte offset and how many
 objects were read: a container running past the end of the file, a zlib stream that does not
 decompress, a missing ``LOBJ`` signature, an object cut off at the end, fewer objects than the
 header states.  ``allow_truncated=True`` keeps the objects read before the damage.

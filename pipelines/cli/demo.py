@@ -188,7 +188,8 @@ def _stage_decode(args: argparse.Namespace, samples: Path, manifest: pd.DataFram
     section = HtmlReport("Decoded logs")
     section.add_paragraph(f"{len(tasks)} logs decoded to canonical SI signals ({outcome.where}; "
                           f"{outcome.n_from_journal} taken from an earlier run's journal).")
-    section.add_table(table, caption="Logs", float_format=".2f")
+    with section.details(f"All {len(table)} logs: duration, samples, rate, gaps"):
+        section.add_table(table, caption="Logs", float_format=".2f")
     console = [f"  {len(tasks) - len(outcome.failures)} of {len(tasks)} logs decoded ({outcome.where})"]
     if first_ok is not None:
         summary = first_ok.result["summary"]
@@ -349,41 +350,82 @@ def _stage_replay(args, samples, manifest, output, state):
         console += ["  Table 2 (per estimator and load):", *("    " + line for line in _format_rows(table[columns]))]
     for failure in failures:
         console.append(f"  failed: {failure.log}: {failure.reason}")
-    return StageResult("replay", DONE if not failures else FAILED,
+    highlights = []
+    if not table.empty:
+        for estimator in ("paper", *sorted(set(table["estimator"]) - {"paper"})):
+            rows_of = table[table["estimator"] == estimator].drop(columns="estimator")
+            if not rows_of.empty:
+                highlights.append((f"Table 2, estimator {estimator!r} (error of the average and single-test errors, %)",
+                                   rows_of))
+                break  # the paper's estimator at the top; the others in the replay section
+    return StageResult("replay", DONE if not failures else FAILED, highlights=highlights,
                        message=(f"{len(replays)} logs, Table 2 in {target.relative_to(output)}" if not failures else
                                 f"{len(failures)} of {len(tasks)} logs failed (listed in the report)"),
                        data=data, section=section, console=console)
 
 
 def _stage_esp(args, samples, manifest, output, state):
+    """``pipelines esp-table --reduced`` then ``pipelines esp --matrix`` with the replay's mass estimates."""
     from pipelines.report.demo import DONE, FAILED, SKIPPED, StageResult
     from pipelines.report.html import HtmlReport
 
-    if not _available("pipelines.cli.esp"):
-        return _not_available("ESP", "pipelines esp")
+    if not (_available("pipelines.cli.esp") and _available("pipelines.cli.esp_table")):
+        return _not_available("ESP", "pipelines esp / esp-table")
     if "friction" not in state or "inertia" not in state:
         return StageResult("ESP", SKIPPED, message="needs the friction and inertia calibrations")
     from pipelines.cli import main as pipelines_main
 
     target = output / "esp"
-    argv = ["esp", "--vehicle", str(samples / "vehicle.toml"), "--friction", str(state["friction"]),
-            "--inertia", str(state["inertia"]), "-o", str(target), "--force", "--json"]
+    gains = target / "gains.toml"
+    vehicle = ["--vehicle", str(samples / "vehicle.toml")]
+    calibration = ["--friction", str(state["friction"]), "--inertia", str(state["inertia"])]
+    _say("      gain table (reduced grid: 350 kg steps, 12 Nelder-Mead iterations per mass) ...")
+    status, stdout = _run_command(pipelines_main, ["esp-table", *vehicle, *calibration, "-o", str(gains), "--reduced",
+                                                   "--force", "--json"])
+    if status != 0:
+        return StageResult("ESP", FAILED, message=f"`pipelines esp-table ...` exited {status}")
+    gain_table = _json_from(stdout)
+    _say("      case matrix (0 and 500 kg; no ESP, ESP without LAC, ESP with LAC; dlc, iso3888-2, sine-dwell) ...")
+    argv = ["esp", *vehicle, "--gains", str(gains), "--matrix", "-o", str(target / "matrix"), "--force", "--json"]
     if "replay" in state:
         argv += ["--mass-estimate", str(state["replay"])]
     status, stdout = _run_command(pipelines_main, argv)
-    if status not in (0, 1):
-        return StageResult("ESP", FAILED, message=f"`pipelines esp ...` exited {status}")
-    data = _json_from(stdout)
-    rows = data if isinstance(data, list) else data.get("cases", [])
-    section = HtmlReport("ESP with load-adaptive control")
-    console = []
-    if rows:
-        verdicts = pd.DataFrame(rows)
-        section.add_table(verdicts, caption="ESP cases: verdicts and metrics", float_format=".3g")
-        console = ["  ESP verdicts:", *("    " + line for line in _format_rows(verdicts, "{:.3g}"))]
-    for caption, png in _png_figures(target):
-        section.add_figure(png, caption=caption)
-    return StageResult("ESP", DONE, message=f"{len(rows)} cases", data=data, section=section, console=console)
+    if status != 0:
+        return StageResult("ESP", FAILED, message=f"`pipelines esp --matrix ...` exited {status}")
+    rows = _json_from(stdout)
+    cases = pd.DataFrame(rows)
+    section = HtmlReport("ESP with load-adaptive control (Fig. 5-8 style)")
+    section.add_paragraph("Gain table: reduced (350 kg grid, 12 iterations per mass; the full table is "
+                          "`pipelines esp-table` without --reduced). Mass estimates: "
+                          + ("the replay's, per load." if "replay" in state else "the true masses (no replay)."))
+    verdict_columns = [c for c in ("maneuver", "load_kg", "esp", "lac", "passed", "reason", "mass_estimate_kg",
+                                   "yaw_rate_rms_error_rad_s", "peak_sideslip_rad", "peak_lateral_deviation_m",
+                                   "brake_energy_J", "cones_hit", "stability_limit_mps") if c in cases.columns]
+    if not cases.empty:
+        section.add_table(cases[verdict_columns], caption="Verdicts and metrics per case (SI units)", float_format=".4g")
+    entries = gain_table.get("entries") if isinstance(gain_table, dict) else None
+    if entries:
+        section.add_table(pd.DataFrame(entries), caption="Gain table (reduced)", float_format=".4g")
+    pngs = sorted((target / "matrix").glob("*.png"))
+    headline = [p for p in pngs if p.stem.startswith(("gain_table", "trajectory"))]
+    for path in headline:
+        section.add_figure(path.read_bytes(), caption=path.stem.replace("_", " "))
+    with section.details("Yaw rate against reference and sine-with-dwell per case"):
+        for path in pngs:
+            if path not in headline:
+                section.add_figure(path.read_bytes(), caption=path.stem.replace("_", " "))
+    console = ["  ESP verdicts:"]
+    for row in rows:
+        mode = "no ESP" if not row.get("esp", True) else ("LAC on" if row.get("lac") else "LAC off")
+        console.append(f"    {row.get('maneuver', '?'):>10}  {float(row.get('load_kg', 0)):>5.0f} kg  {mode:<7}  "
+                       f"{'PASS' if row.get('passed') else 'FAIL'}  {row.get('reason', '')}")
+    n_passed = sum(bool(r.get("passed")) for r in rows)
+    highlights = []
+    if not cases.empty:
+        short = [c for c in ("maneuver", "load_kg", "esp", "lac", "passed", "reason") if c in cases.columns]
+        highlights.append(("ESP verdicts per case", cases[short]))
+    return StageResult("ESP", DONE, highlights=highlights, message=f"{len(rows)} cases, {n_passed} passed; outputs in {target.relative_to(output)}",
+                       data={"gain_table": gain_table, "cases": rows}, section=section, console=console)
 
 
 STAGES = (

@@ -30,6 +30,7 @@ class StageResult:
         data: JSON-serialisable payload (goes to ``summary.json``; the report's tables come from it).
         section: the stage's part of the report.
         console: lines to print at the end (Table 2 rows, ESP verdicts).
+        highlights: (caption, table) pairs shown at the top of the report, under "Results".
     """
 
     name: str
@@ -39,6 +40,7 @@ class StageResult:
     data: Any = None
     section: HtmlReport | None = None
     console: list[str] = field(default_factory=list)
+    highlights: list[tuple[str, pd.DataFrame]] = field(default_factory=list)
 
 
 def demo_report(title: str, header: dict[str, str], stages: Sequence[StageResult]) -> HtmlReport:
@@ -51,6 +53,11 @@ def demo_report(title: str, header: dict[str, str], stages: Sequence[StageResult
         "note": [s.message for s in stages],
     })
     report.add_table(overview, caption="What ran", float_format=".1f")
+    highlights = [item for stage in stages for item in stage.highlights]
+    if highlights:
+        report.add_heading("Results")
+        for caption, table in highlights:
+            report.add_table(table, caption=caption, float_format=".2f", index=False)
     for stage in stages:
         if stage.section is not None:
             report.extend(stage.section, heading_level=2)

@@ -59,6 +59,25 @@ def test_iso4138_constant_speed_understeer_gradient(truth: PlantParameters) -> N
     assert gradient == pytest.approx(truth.understeer_gradient_rad_per_mps2(), rel=0.10)
 
 
+def test_iso4138_constant_radius_understeer_gradient(truth: PlantParameters) -> None:
+    # ISO 4138 constant-radius method: a driver holds a 100 m circle while the speed rises at 0.1 m/s^2;
+    # delta = L/R + K a_y. References: the design gradient (Gillespie eq. 6-15), tolerance 10 %; the
+    # Ackermann angle L/R at a_y -> 0, tolerance 3 %.
+    from pipelines.esp.manoeuvres import DEFAULT_DRIVER
+
+    radius = 100.0
+    driver = DEFAULT_DRIVER.copy()
+    driver[0], driver[1], driver[4] = 1.0, 0.2, 0.0  # 1 s preview, calm, no understeer feed-forward
+    result = simulate(truth, controller_array_for(truth, None, math.inf), 8.0, 100.0, circle_radius_m=radius,
+                      driver=driver, speed_target_mps=8.0, speed_ramp_mps2=0.1)
+    ay = result.column("lateral_acceleration")
+    delta = result.column("steering_wheel_angle") / truth.steering_ratio
+    window = (ay > 0.5) & (ay < 3.0)
+    gradient, ackermann = np.polyfit(ay[window], delta[window], 1)
+    assert gradient == pytest.approx(truth.understeer_gradient_rad_per_mps2(), rel=0.10)
+    assert ackermann == pytest.approx(truth.wheelbase_m / radius, rel=0.03)
+
+
 def test_trunk_load_moves_cg_and_raises_yaw_inertia_by_the_parallel_axis_theorem(truth: PlantParameters) -> None:
     # Reference: parallel-axis theorem by hand for 500 kg 0.4 m behind the rear axle (the issue: about +45 %).
     loaded = truth.with_load(ExtraLoad(500.0, behind_rear_axle_m=0.4))

@@ -41,14 +41,15 @@ N_RECORD = 17
 @njit(cache=True)
 def _run(state: np.ndarray, p: np.ndarray, tires: np.ndarray, road_friction: float, dt: float, n_steps: int,
          steer_mode: int, steer_profile: np.ndarray, path_x: np.ndarray, path_y: np.ndarray,
-         driver: np.ndarray, c: np.ndarray, speed_target: float, decimate: int, stop_speed: float
-         ) -> tuple[np.ndarray, np.ndarray]:
+         driver: np.ndarray, c: np.ndarray, speed_target: float, decimate: int, stop_speed: float,
+         speed_ramp: float) -> tuple[np.ndarray, np.ndarray]:
     """Integrate ``n_steps``; returns (records every ``decimate`` steps, totals).
 
     steer_mode 0: steering-wheel angle from ``steer_profile`` [rad] per step; 1: path follower
     (pure pursuit on ``path_x, path_y`` with driver = [preview time s, lag s, max rate rad/s,
-    min preview m, understeer compensation rad/(m/s^2)]).  speed_target > 0 holds the speed
-    with a PI drive torque (the ISO 4138 tests); 0 means coasting.  totals = [brake energy J,
+    min preview m, understeer compensation rad/(m/s^2)]); 2: the same driver on a left circle of
+    radius ``path_x[0]`` about (0, R).  speed_target > 0 holds the speed ``speed_target +
+    speed_ramp t`` with a PI drive torque (the ISO 4138 tests); 0 means coasting.  totals = [brake energy J,
     integral of (r - r_ref)^2 dt, time simulated s, peak |beta| rad, peak |a_y| m/s^2].
     """
     n_rec = n_steps // decimate + 1
@@ -70,9 +71,17 @@ def _run(state: np.ndarray, p: np.ndarray, tires: np.ndarray, road_friction: flo
             steering = steer_profile[min(step, steer_profile.shape[0] - 1)]
         else:
             preview = max(driver[0] * vx, driver[3])
-            x_target = state[S_X] + preview
-            y_target = np.interp(x_target, path_x, path_y)
-            eta = math.atan2(y_target - state[S_Y], preview) - state[S_PSI]
+            if steer_mode == 1:
+                x_target = state[S_X] + preview
+                y_target = np.interp(x_target, path_x, path_y)
+                eta = math.atan2(y_target - state[S_Y], preview) - state[S_PSI]
+            else:  # circle of radius path_x[0] about (0, R): aim at the point ``preview`` ahead on it
+                radius = path_x[0]
+                angle = math.atan2(state[S_X], radius - state[S_Y]) + preview / radius
+                x_target = radius * math.sin(angle)
+                y_target = radius - radius * math.cos(angle)
+                heading = math.atan2(y_target - state[S_Y], x_target - state[S_X])
+                eta = (heading - state[S_PSI] + math.pi) % (2.0 * math.pi) - math.pi
             delta_pp = math.atan(2.0 * wheelbase * math.sin(eta) / preview)
             ay_demand = 2.0 * vx * vx * math.sin(eta) / preview
             wanted = (delta_pp + driver[4] * ay_demand) * p[P_STEER]
@@ -85,7 +94,7 @@ def _run(state: np.ndarray, p: np.ndarray, tires: np.ndarray, road_friction: flo
         r_ref = esp_step(memory, c, speed, state[S_R], steering, wheel_speeds, dt, brake_cmd)
         drive = 0.0
         if speed_target > 0.0:
-            speed_error = speed_target - vx
+            speed_error = speed_target + speed_ramp * t - vx
             speed_integral += dt * speed_error
             drive = (3000.0 * speed_error + 600.0 * speed_integral) * p[P_RW]
         if step % decimate == 0 and k < n_rec:
@@ -153,16 +162,20 @@ def simulate(plant: PlantParameters, controller: np.ndarray, speed_mps: float, d
              road_friction: float = 0.9, steer_profile: np.ndarray | None = None,
              path: tuple[np.ndarray, np.ndarray] | None = None, driver: np.ndarray | None = None,
              speed_target_mps: float = 0.0, dt: float = 1e-3, decimate: int = 10,
-             stop_speed_mps: float = 3.0) -> SimulationResult:
+             stop_speed_mps: float = 3.0, circle_radius_m: float | None = None,
+             speed_ramp_mps2: float = 0.0) -> SimulationResult:
     """Run one manoeuvre from straight running at ``speed_mps`` [m/s] for ``duration_s`` [s].
 
     Either ``steer_profile`` (steering-wheel angle per step of ``dt`` [rad]) or ``path`` (x, y of
-    the path to follow [m], increasing x) with ``driver`` settings (see ``_run``).
+    the path to follow [m], increasing x) or ``circle_radius_m`` (a left circle from the start
+    point) with ``driver`` settings (see ``_run``); ``speed_ramp_mps2`` raises the held speed [m/s^2].
     """
     n_steps = round(duration_s / dt)
-    if steer_profile is None and path is None:
-        raise ValueError("simulate needs a steering profile or a path to follow")
-    mode = 0 if steer_profile is not None else 1
+    if steer_profile is None and path is None and circle_radius_m is None:
+        raise ValueError("simulate needs a steering profile, a path or a circle to follow")
+    mode = 0 if steer_profile is not None else (1 if path is not None else 2)
+    if mode == 2:
+        path = (np.array([float(circle_radius_m), 0.0]), np.zeros(2))
     profile = np.asarray(steer_profile if steer_profile is not None else np.zeros(1), dtype=np.float64)
     path_x, path_y = (np.asarray(path[0], float), np.asarray(path[1], float)) if path is not None else (
         np.zeros(2), np.zeros(2))
@@ -171,7 +184,7 @@ def simulate(plant: PlantParameters, controller: np.ndarray, speed_mps: float, d
     state = initial_state(plant, speed_mps)
     records, totals = _run(state, plant.to_array(), plant.tire_arrays(), road_friction, dt, n_steps, mode,
                            profile, path_x, path_y, driver_array, np.asarray(controller, dtype=np.float64),
-                           speed_target_mps, decimate, stop_speed_mps)
+                           speed_target_mps, decimate, stop_speed_mps, speed_ramp_mps2)
     return SimulationResult(records=records, brake_energy_J=float(totals[0]),
                             yaw_rate_squared_error_integral=float(totals[1]), duration_s=float(totals[2]),
                             peak_sideslip_rad=float(totals[3]), peak_lateral_acceleration_mps2=float(totals[4]))

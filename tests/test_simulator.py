@@ -146,3 +146,37 @@ def test_fixed_step_is_converged(vehicle):
         reference = np.interp(t, fine["time_s"].to_numpy(), fine[column].to_numpy())
         assert np.max(np.abs(coarse[column].to_numpy() - reference)) < tolerance, column
     assert coarse["distance_m"].iloc[-1] == pytest.approx(fine["distance_m"].iloc[-1], rel=1e-3)
+
+
+@pytest.mark.parametrize("extra_load_kg", [0.0, 500.0])
+def test_paper_model_with_true_quantities_recovers_the_mass(vehicle, extra_load_kg):
+    """The plant is the paper's physics plus what the paper leaves out: eq. 1-5 with the true T_Eout
+    (T_Ein - J_E domega_E/dt), the published R_TC(SR), the truth friction and the truth equivalent
+    mass (engine-out fit), over the Table 1 gate of a launch, give the true mass within 2 %.  The
+    residual is what the paper's model leaves out: the mesh loss (2.2-3 % of the transmitted torque
+    in gears 1-3) grows with the extra mass's torque and is not in the reference-mass calibration
+    (about +0.7 % at 500 kg), tire slip and load transfer."""
+    from pipelines.simulator.truth import friction_force_truth, inertia_truth
+
+    sheet = vehicle.data_sheet()
+    r = sheet.tire_effective_radius_m
+    inertia = inertia_truth(vehicle)
+    states = simulate(vehicle, manoeuvres.launch(throttle=0.46), extra_load_kg, seed=1, with_truth=False,
+                      record_every=10).states
+    engine_accel = np.gradient(states["engine_speed_rad_s"].to_numpy(), states["time_s"].to_numpy())
+    gate = (states["gear"].between(1, 3) & states["speed_ratio"].between(0.5, 0.8)
+            & (states["engine_speed_rad_s"] > 1500 * np.pi / 30) & (states["acceleration_mps2"] > 0.1 * 9.80665)
+            & (states["gear_shift_active"] == 0)).to_numpy()
+    s = states[gate]
+    gear = s["gear"].to_numpy().astype(int)
+    ratio = np.array([sheet.overall_ratio(g) for g in gear])
+    torque_out = s["engine_torque_Nm"].to_numpy() - vehicle.engine.inertia_kg_m2 * engine_accel[gate]  # eq. 1
+    traction = torque_out * sheet.torque_ratio(s["speed_ratio"].to_numpy()) * ratio / r  # eq. 2-4
+    v, a = s["speed_mps"].to_numpy(), s["acceleration_mps2"].to_numpy()
+    friction = np.array([friction_force_truth(vehicle, g, x) for g, x in zip(gear, v, strict=True)])
+    equivalent = np.array([inertia[str(g)]["equivalent_mass_engine_out_kg"] for g in gear])
+    rolling_per_kg = road_law(vehicle, v, 1.0) - road_law(vehicle, v, 0.0)
+    # eq. 5 with the mass-proportional rolling resistance on the left: m (a + r(v)) = F - R_fr - R_aero - m_eq a
+    mass = np.sum(traction - friction - road_law(vehicle, v, 0.0) - equivalent * a) / np.sum(a + rolling_per_kg)
+    assert gate.sum() > 100
+    assert mass == pytest.approx(vehicle.mass_kg(extra_load_kg), rel=0.02)

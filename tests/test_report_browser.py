@@ -60,7 +60,9 @@ class _DomReader(HTMLParser):
         super().__init__()
         self.probe_text: list[str] = []
         self.tables: dict[str, list[list[str]]] = {}
+        self.captions: dict[str, str] = {}
         self._in_probe = False
+        self._in_caption = False
         self._table: str | None = None
         self._cell: list[str] | None = None
 
@@ -75,10 +77,15 @@ class _DomReader(HTMLParser):
             self.tables[self._table].append([])
         elif tag in ("td", "th") and self._table is not None:
             self._cell = []
+        elif tag == "caption" and self._table is not None:
+            self._in_caption = True
+            self.captions[self._table] = ""
 
     def handle_endtag(self, tag):
         if tag == "pre":
             self._in_probe = False
+        elif tag == "caption":
+            self._in_caption = False
         elif tag in ("td", "th") and self._cell is not None:
             self.tables[self._table][-1].append("".join(self._cell))
             self._cell = None
@@ -90,10 +97,17 @@ class _DomReader(HTMLParser):
             self.probe_text.append(data)
         if self._cell is not None:
             self._cell.append(data)
+        if self._in_caption:
+            self.captions[self._table] += data
 
 
 def _render(page_html: str, tmp_path: Path, name: str) -> tuple[dict, dict[str, list[list[str]]], str]:
     """Load ``page_html`` (with the probe) from disk; return the probe's JSON, the tables, stderr."""
+    probe, reader, stderr = _render_reader(page_html, tmp_path, name)
+    return probe, reader.tables, stderr
+
+
+def _render_reader(page_html: str, tmp_path: Path, name: str) -> tuple[dict, _DomReader, str]:
     probed = tmp_path / f"{name}.probe.html"
     probed.write_text(page_html.replace("</body>", _PROBE + "</body>"), encoding="utf-8")
     result = _chromium("--enable-logging=stderr", "--v=0", "--dump-dom", probed.as_uri(),
@@ -102,7 +116,7 @@ def _render(page_html: str, tmp_path: Path, name: str) -> tuple[dict, dict[str, 
     reader = _DomReader()
     reader.feed(result.stdout)
     assert reader.probe_text, f"the probe did not run; stderr: {result.stderr[-2000:]}"
-    return json.loads("".join(reader.probe_text)), reader.tables, result.stderr
+    return json.loads("".join(reader.probe_text)), reader, result.stderr
 
 
 def _console_errors(stderr: str) -> list[str]:
@@ -183,3 +197,46 @@ def test_screenshot_shows_the_page(report_and_json, tmp_path):
     assert pixels.shape[:2] == (1600, 1200)
     # something is drawn: a blank page is one colour
     assert float(pixels[..., :3].std()) > 0.02
+
+
+@pytest.fixture(scope="module")
+def demo_output(samples_dir, tmp_path_factory) -> Path:
+    """The real demo on data_samples/, up to the calibrations (their figures are Fig. 2 style)."""
+    from pipelines.cli import main as pipelines_main
+
+    if not (samples_dir / "manifest.csv").is_file():
+        pytest.skip("data_samples/ not generated")
+    output = tmp_path_factory.mktemp("demo") / "out"
+    status = pipelines_main(["demo", "--samples", str(samples_dir), "-o", str(output),
+                             "--stages", "decode,friction,inertia"])
+    assert status == 0
+    return output
+
+
+def test_demo_report_figures_load_and_tables_hold_the_json_numbers(demo_output, tmp_path):
+    page = (demo_output / "report.html").read_text(encoding="utf-8")
+    probe, reader, stderr = _render_reader(page, tmp_path, "demo")
+    assert len(probe["images"]) >= 2  # the calibration figures
+    for image in probe["images"]:
+        assert image["complete"] and image["naturalWidth"] > 0, image
+    assert probe["errors"] == [] and _console_errors(stderr) == []
+
+    stages = {s["name"]: s for s in json.loads((demo_output / "summary.json").read_text())["stages"]}
+    by_caption = {reader.captions.get(table_id, ""): rows for table_id, rows in reader.tables.items()}
+    for caption, json_rows, keys in (
+        ("Friction loss per gear and speed", stages["calib friction"]["data"]["friction"],
+         ("gear", "speed_mps", "force_N", "std_N")),
+        ("Equivalent mass per gear", stages["calib inertia"]["data"]["inertia"],
+         ("gear", "equivalent_mass_kg", "std_kg")),
+    ):
+        header, *body = by_caption[caption]
+        assert len(body) == len(json_rows)
+        for cells, row in zip(body, json_rows, strict=True):
+            shown = dict(zip(header, cells, strict=True))
+            for key in keys:
+                # shown with 1 decimal (float_format=".1f"): within half a unit of the last digit
+                assert math.isclose(float(shown[key]), row[key], abs_tol=0.05 + 1e-9), (caption, key, shown[key], row[key])
+    # the markdown version links every figure it ships
+    markdown = (demo_output / "report.md").read_text(encoding="utf-8")
+    for image in (demo_output / "figures").iterdir():
+        assert f"](figures/{image.name})" in markdown

@@ -449,7 +449,7 @@ def _stage_list(text: str) -> tuple[str, ...]:
 def _do_demo(args: argparse.Namespace) -> int:
     from logtools.io import atomic_write_bytes, atomic_write_text
     from pipelines.fleet import failure_reason
-    from pipelines.report.demo import DONE, FAILED, StageResult, demo_report
+    from pipelines.report.demo import FAILED, StageResult, demo_report
 
     started = time.perf_counter()
     samples, output = Path(args.samples), Path(args.output)
@@ -503,7 +503,8 @@ def _do_demo(args: argparse.Namespace) -> int:
         _say(f"  {stage.name:<15} {stage.status}")
     _say(f"Report: {html_path} (open it in a browser; Markdown: {output / 'report.md'}); "
          f"total {time.perf_counter() - started:.0f} s")
-    return 0 if all(s.status in (DONE, "not available") for s in stages) else 1
+    # exit 1 when a stage failed; a stage not part of this build (and what it would feed) is not a failure
+    return 1 if any(s.status == FAILED for s in stages) else 0
 
 
 def _json_default(value: Any) -> Any:

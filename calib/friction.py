@@ -44,6 +44,7 @@ from calib.segments import (
 from calib.vehicle import AIR_DENSITY, STANDARD_GRAVITY, VehicleDataSheet
 
 DEFAULT_ROTATING_MASS_FACTOR = 0.015  # [1] m_rot / m in neutral, see the module docstring
+ROTATING_MASS_FACTOR_STD = 0.005  # [1] its uncertainty (passenger cars: about 1-2.5 %)
 
 
 # --------------------------------------------------------------------------- coast-down data
@@ -557,8 +558,9 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
     with both directions, the per-direction means are averaged (the grade cancels); otherwise the
     accelerometer's grade force is subtracted and its size added to the uncertainty.  The standard
     error combines the scatter between segments (or, for one segment, its own noise) with the road
-    load's standard error at that speed and mass and the torque gain's (``torque_gain_std`` [1])
-    share of R_total.
+    load's standard error at that speed and mass (including ``ROTATING_MASS_FACTOR_STD`` times the
+    road load, the assumed rotating mass) and the torque gain's (``torque_gain_std`` [1]) share of
+    R_total.
     """
     gears: list[GearFriction] = []
     details: list[GearFrictionDetail] = []
@@ -599,6 +601,8 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
             road_var = 0.0
             if road_fit is not None:
                 road_var = float(road_fit.force_std(speed)) ** 2 * max(1.0, mass / road_fit.reference_mass_kg) ** 2
+                # The assumed rotating mass in neutral scales the whole road load (module docstring).
+                road_var += (ROTATING_MASS_FACTOR_STD * float(road_fit.force(speed))) ** 2
             # The torque gain's uncertainty scales the whole eq. 6 force.
             gain_var = (torque_gain_std * float(np.mean([m.total_resistance_N for m in members]))) ** 2
             std = float(np.sqrt(scatter ** 2 + road_var + grade_var + gain_var))

@@ -215,7 +215,8 @@ class GradeReference:
 
 def grade_reference(frame: pd.DataFrame, sheet: VehicleDataSheet, friction: FrictionCalibration, mass_kg: float,
                     gear: int, criteria: SegmentCriteria | None = None, min_duration_s: float = 1.0,
-                    min_speed_step_mps: float = 2.0) -> GradeReference | None:
+                    min_speed_step_mps: float = 2.0, window: Segment | None = None,
+                    cruises: Sequence[Segment] | None = None) -> GradeReference | None:
     """Grade and wind force from the steady stretches in ``gear`` of the same log (before and after a ramp).
 
     In steady motion eq. 6 with the calibrated friction gives R_total - F_RL(v, m) - F_fric(v)
@@ -223,19 +224,19 @@ def grade_reference(frame: pd.DataFrame, sheet: VehicleDataSheet, friction: Fric
     plus the head wind w's drag.  With a steady stretch at the start and one at the end of the
     ramp (speeds at least ``min_speed_step_mps`` apart) the force is interpolated linearly in
     speed, which is exact for the wind term; with one, it is held.  None without a steady
-    stretch of ``min_duration_s`` [s] in that gear.
+    stretch of ``min_duration_s`` [s] in that gear.  With a ``window``, the stretches are the
+    last one ending before it and the first one starting after it (a log of several runs).
     """
-    from dataclasses import replace
-
-    from calib.segments import find_cruises
-
     criteria = criteria or SegmentCriteria()
-    steady = replace(criteria, cruise_min_duration_s=min_duration_s)
-    try:
-        cruises, _ = find_cruises(frame, sheet, "log", steady)
-    except CalibrationError:
-        return None
-    cruises = sorted((c for c in cruises if c.gear == gear), key=lambda c: c.mean_speed_mps)
+    if cruises is None:
+        cruises = steady_stretches(frame, sheet, criteria, min_duration_s)
+    cruises = [c for c in cruises if c.gear == gear]
+    if window is not None:
+        before = [c for c in cruises if c.end_s <= window.start_s + 0.5]
+        after = [c for c in cruises if c.start_s >= window.end_s - 0.5]
+        cruises = ([max(before, key=lambda c: c.end_s)] if before else []) + \
+                  ([min(after, key=lambda c: c.start_s)] if after else [])
+    cruises = sorted(cruises, key=lambda c: c.mean_speed_mps)
     if not cruises:
         return None
     chosen = [cruises[0]]
@@ -258,6 +259,20 @@ def grade_reference(frame: pd.DataFrame, sheet: VehicleDataSheet, friction: Fric
                        if np.any(np.isfinite(accelerometer[inside])) else float("nan"))
         count += int(inside.sum())
     return GradeReference(tuple(speeds), tuple(forces), tuple(offsets), count)
+
+
+def steady_stretches(frame: pd.DataFrame, sheet: VehicleDataSheet, criteria: SegmentCriteria | None = None,
+                     min_duration_s: float = 1.0) -> list[Segment]:
+    """Steady stretches in gear of at least ``min_duration_s`` [s] (the cruise finder, shorter window)."""
+    from dataclasses import replace
+
+    from calib.segments import find_cruises
+
+    steady = replace(criteria or SegmentCriteria(), cruise_min_duration_s=min_duration_s)
+    try:
+        return find_cruises(frame, sheet, "log", steady)[0]
+    except CalibrationError:
+        return []
 
 
 def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
@@ -468,7 +483,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
     calibrated_friction = {g.gear for g in friction.gears}
     windows: list[InertiaWindow] = []
     rejected: list = []
-    references: dict = {}
+    stretches: dict = {}
     for log in logs:
         found, rejects = find_constant_accelerations(log.frame, sheet, log.source, criteria, gears)
         rejected += rejects
@@ -477,14 +492,17 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                 rejected.append(RejectedSegment("constant_accel", log.source, segment.start_s, segment.end_s,
                                                 f"gear {segment.gear} has no friction calibration"))
                 continue
-            key = (id(log), segment.gear)
-            if key not in references:
-                references[key] = grade_reference(log.frame, sheet, friction, log.mass_kg, segment.gear, criteria) \
-                    if correct_grade else None
-                if correct_grade and references[key] is None:
-                    notes.append(f"{log.source}: no steady stretch in gear {segment.gear}; grade not corrected")
+            reference = None
+            if correct_grade:
+                if id(log) not in stretches:
+                    stretches[id(log)] = steady_stretches(log.frame, sheet, criteria)
+                reference = grade_reference(log.frame, sheet, friction, log.mass_kg, segment.gear, criteria,
+                                            window=segment, cruises=stretches[id(log)])
+                if reference is None:
+                    notes.append(f"{log.source}: no steady stretch in gear {segment.gear} around the window at "
+                                 f"{segment.start_s:.1f} s; grade not corrected")
             windows.append(measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s,
-                                          references[key], criteria))
+                                          reference, criteria))
     wanted = sorted(set(gears) if gears is not None else {w.segment.gear for w in windows})
     if not windows:
         raise CalibrationError(f"no constant-acceleration window in {len(logs)} log(s) "

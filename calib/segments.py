@@ -412,7 +412,7 @@ def find_cruises(frame: pd.DataFrame, sheet: VehicleDataSheet, source: str = "lo
         found = runs(steady)
         for a, b in found:
             a0, b0 = start + max(a - half, 0), start + min(b + half, stop - start)
-            if time[b0 - 1] - time[a0] < criteria.cruise_min_duration_s:
+            if time[b0 - 1] - time[a0] < criteria.cruise_min_duration_s - 1.5 * interval:
                 continue
             used.append(Segment("cruise", source, float(time[a0]), float(time[b0 - 1]), gear, bool(lockup),
                                 _segment_direction(direction, a0, b0), float(np.nanmean(speed[a0:b0]))))
@@ -469,7 +469,7 @@ def find_constant_accelerations(frame: pd.DataFrame, sheet: VehicleDataSheet, so
         found = runs(steady)
         for a, b in found:
             a0, b0 = start_trim + max(a - half, 0), start_trim + min(b + half, stop - start_trim)
-            if time[b0 - 1] - time[a0] < criteria.accel_min_duration_s:
+            if time[b0 - 1] - time[a0] < criteria.accel_min_duration_s - 1.5 * interval:
                 continue  # a steady instant between transients is no window
             used.append(Segment("constant_accel", source, float(time[a0]), float(time[b0 - 1]), gear, bool(lockup),
                                 _segment_direction(direction, a0, b0), float(np.nanmean(speed[a0:b0]))))

@@ -130,7 +130,7 @@ def cruise_log(speeds_mps: list[float], gear: int, friction_N: float, mass_kg: f
 
 def constant_accel_log(gear: int, torques_nm: list[float], equivalent_mass_kg: float, friction_N: float,
                        mass_kg: float = MASS_KG, v0: float = 5.0, duration_s: float = 4.0,
-                       torque_lag_s: float = 0.0, lockup: int = 1, lead_s: float = 2.0) -> pd.DataFrame:
+                       torque_lag_s: float = 0.0, lockup: int = 1, lead_s: float = 3.0) -> pd.DataFrame:
     """Throttle steps in ``gear``: ``lead_s`` of steady cruise at v0, then constant engine torque.
 
     Speed follows (m + m_eq) dv/dt = F_drive - F_RL(v) - F_fric (eq. 7 with T_I = m_eq a_x r_eff),

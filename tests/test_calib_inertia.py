@@ -1,0 +1,86 @@
+"""calib.inertia on analytic constant-acceleration runs (tests/calib_synthetic.py).
+
+Reference: speed ramps integrated from (m + m_eq) dv/dt = F_drive - F_RL(v) - F_fric with a known
+m_eq (eq. 7 with T_I = m_eq a_x r_eff), and a logged torque delayed by a known lag.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from calib_synthetic import A_N, B_N_PER_MPS, C_N_PER_MPS2, MASS_KG, SHEET, constant_accel_log
+
+from calib.errors import CalibrationError
+from calib.friction import LogInput
+from calib.inertia import (
+    InertiaWindow,
+    calibrate_inertia,
+    estimate_torque_lag,
+    inertia_json,
+    inertia_torque,
+    regress_inertia,
+)
+from calib.results import FrictionCalibration, GearFriction, RoadLoad
+from calib.segments import Segment
+
+FRICTION = FrictionCalibration(
+    RoadLoad(A_N, B_N_PER_MPS, C_N_PER_MPS2, MASS_KG),
+    (GearFriction(1, (5.0, 20.0), (100.0, 100.0), (1.0, 1.0)), GearFriction(2, (5.0, 20.0), (80.0, 80.0), (1.0, 1.0))),
+)
+
+
+@pytest.fixture(scope="module")
+def lagged_logs() -> list[LogInput]:
+    # Throttle steps in gears 1 and 2 with m_eq = 250 kg and 120 kg; the torque arrives 50 ms late.
+    return [LogInput(constant_accel_log(1, [60, 90, 120, 150], 250.0, 100.0, torque_lag_s=0.05), "g1", MASS_KG),
+            LogInput(constant_accel_log(2, [80, 120, 160, 200], 120.0, 80.0, torque_lag_s=0.05), "g2", MASS_KG)]
+
+
+def test_eq7_is_zero_for_a_massless_powertrain() -> None:
+    # Eq. 7 by hand: drive 2000 N, resistance 500 N, m a = 1810 * 0.8287 N -> T_I = 0 at r = 0.35 m.
+    acceleration = 1500.0 / 1810.0
+    assert inertia_torque(np.array(2000.0), np.array(500.0), 1810.0, np.array(acceleration), 0.35) == \
+        pytest.approx(0.0, abs=1e-9)
+    assert inertia_torque(np.array(2000.0), np.array(500.0), 1810.0, np.array(0.5), 0.35) == \
+        pytest.approx(0.35 * (1500.0 - 905.0))
+
+
+def test_torque_lag_is_found(lagged_logs: list[LogInput]) -> None:
+    # Reference: the 50 ms the generator delayed the torque by; 10 ms (one sample) tolerance.
+    lag = estimate_torque_lag(lagged_logs, SHEET)
+    assert lag.lag_s == pytest.approx(0.05, abs=0.01)
+    assert lag.correlation > 0.8
+
+
+def test_equivalent_mass_recovered_per_gear(lagged_logs: list[LogInput]) -> None:
+    # Reference: m_eq = 250 kg (gear 1), 120 kg (gear 2) of the generator; noise-free, 1 %.
+    result = calibrate_inertia(lagged_logs, SHEET, FRICTION)
+    masses = {g.gear: g.equivalent_mass_kg for g in result.calibration.gears}
+    assert masses[1] == pytest.approx(250.0, rel=0.01)
+    assert masses[2] == pytest.approx(120.0, rel=0.01)
+    assert all(g.r_squared > 0.99 for g in result.calibration.gears)
+    assert result.calibration.torque_lag_s == pytest.approx(0.05, abs=0.01)
+    summary = inertia_json(result.calibration)
+    assert {"gear", "equivalent_mass_kg", "std_kg"} <= set(summary["inertia"][0])
+
+
+def test_window_regression_matches_numpy_polyfit() -> None:
+    # Independent reference: numpy.polyfit on the same window points (equal durations, so equal weights).
+    rng = np.random.default_rng(3)
+    x = np.array([0.4, 0.7, 1.0, 1.3, 1.6])
+    y = 210.0 * x + 35.0 + rng.normal(0.0, 4.0, x.size)
+    windows = [InertiaWindow(Segment("constant_accel", "log", 0.0, 3.0, 2), MASS_KG, a, f, 10.0)
+               for a, f in zip(x, y, strict=True)]
+    regression = regress_inertia(windows, 2)
+    slope, intercept = np.polyfit(x, y, 1)
+    assert regression.equivalent_mass_kg == pytest.approx(slope, rel=1e-9)
+    assert regression.intercept_N == pytest.approx(intercept, rel=1e-9)
+    assert not regression.through_origin and np.isfinite(regression.std_kg)
+
+
+def test_no_window_or_missing_gear_is_a_clear_error(lagged_logs: list[LogInput]) -> None:
+    with pytest.raises(CalibrationError, match=r"gear\(s\) \[3\].*constant-acceleration runs"):
+        calibrate_inertia(lagged_logs, SHEET, FRICTION, gears=[1, 2, 3])
+    cruise_only = [LogInput(lagged_logs[0].frame.iloc[:250], "lead", MASS_KG)]  # the steady lead-in only
+    with pytest.raises(CalibrationError, match="no constant-acceleration window"):
+        calibrate_inertia(cruise_only, SHEET, FRICTION, torque_lag_s=0.0)

@@ -156,3 +156,12 @@ def test_reference_lag_is_the_mean_delay_of_the_bicycle_step_response() -> None:
     _, r = signal.step(system, T=t)
     mean_delay = np.trapezoid(1.0 - r / r[-1], t)
     assert bicycle_yaw_lag_s(v, m, iz, a, b, cf, cr) == pytest.approx(mean_delay, rel=0.02)
+
+
+def test_sine_with_dwell_amplitude_series_follows_fmvss_126() -> None:
+    # Reference: FMVSS 126 S7.9.4: 1.5A in 0.5A steps up to the greater of 6.5A and 270 deg; 300 deg cap.
+    series = [math.degrees(a) for a in manoeuvres.sine_with_dwell_amplitudes(math.radians(30.0))]
+    assert series[0] == pytest.approx(45.0) and series[-1] == pytest.approx(270.0)
+    assert np.allclose(np.diff(series[:-1]), 15.0)
+    assert math.degrees(manoeuvres.sine_with_dwell_amplitudes(math.radians(45.0))[-1]) == pytest.approx(292.5)
+    assert math.degrees(manoeuvres.sine_with_dwell_amplitudes(math.radians(50.0))[-1]) == pytest.approx(300.0)

@@ -210,11 +210,18 @@ def slowly_increasing_steer_amplitude(plant: PlantParameters, controller: np.nda
 
 
 def sine_with_dwell_amplitudes(a_rad: float) -> list[float]:
-    """1.5A, 2A, ... 6.5A, capped at 270 deg if 6.5A exceeds it (FMVSS 126 S7.9.3) [rad]."""
-    factors = np.arange(1.5, 6.5 + 1e-9, 0.5)
-    amplitudes = [f * a_rad for f in factors]
-    cap = math.radians(270.0)
-    if amplitudes[-1] > cap:
+    """The FMVSS 126 S7.9.4 series [rad]: 1.5A in 0.5A steps up to the greater of 6.5A and 270 deg
+    (the last run at exactly 270 deg when 6.5A is smaller); when a step exceeds 300 deg, the
+    final run is 300 deg."""
+    final = max(6.5 * a_rad, math.radians(270.0))
+    amplitudes = []
+    factor = 1.5
+    while factor * a_rad < final - 1e-9:
+        amplitudes.append(factor * a_rad)
+        factor += 0.5
+    amplitudes.append(final)
+    cap = math.radians(300.0)
+    if amplitudes[-1] > cap or any(a > cap for a in amplitudes):
         amplitudes = [a for a in amplitudes if a < cap] + [cap]
     return amplitudes
 

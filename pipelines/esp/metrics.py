@@ -114,7 +114,7 @@ def evaluate(result: SimulationResult, plant: PlantParameters, manoeuvre: Manoeu
                                   f"(vehicle fully in the ISO 3888-2 side lane)")
     elif abs(y[-1] - exit_centre) > exit_tolerance or abs(psi[-1]) > EXIT_HEADING_RAD:
         verdict, reason = False, (f"did not return: final y {y[-1]:.2f} m, heading {math.degrees(psi[-1]):.1f} deg "
-                                  f"(allowed |y| <= {exit_tolerance:.2f} m, 15 deg)")
+                                  f"(allowed abs(y) <= {exit_tolerance:.2f} m, 15 deg)")
     else:
         verdict, reason = True, f"reached {reached:.2f} m and returned (final y {y[-1]:.2f} m)"
     return CaseMetrics(passed=verdict, reason=reason, peak_lateral_deviation_m=deviation,

@@ -24,10 +24,11 @@ from calib.results import FrictionCalibration, InertiaCalibration
 from calib.vehicle import VehicleDataSheet
 from logtools.errors import MissingSignalError
 from pipelines.estimation.base import EstimationError, MassEstimator
+from pipelines.estimation.engine import EngineOutInertia
 from pipelines.estimation.gate import GateConfig, GateResult, evaluate_gate
 from pipelines.estimation.kalman import KalmanEstimator
 from pipelines.estimation.lag import estimate_torque_lag
-from pipelines.estimation.model import REQUIRED_SIGNALS, ModelOptions, build_regression
+from pipelines.estimation.model import REQUIRED_SIGNALS, ModelOptions, build_regression, engine_inertia_fit
 from pipelines.estimation.paper import PaperEstimator
 from pipelines.estimation.rls import RLSEstimator
 
@@ -60,6 +61,8 @@ class ReplayConfig:
         torque_gain_step: relative torque change for the gain sensitivity [1].
         headwind_step_mps: headwind for the wind sensitivity [m/s].
         early_gated_s: gated time after which the running estimate is reported [s] (the 10 s target).
+        engine_out_inertia: eq. 1 explicit (``estimation.engine``): J_E fitted per log and this
+            engine-out equivalent mass per gear replace the calibration's lumped one; None: lumped.
     """
 
     gate: GateConfig = field(default_factory=GateConfig)
@@ -69,6 +72,7 @@ class ReplayConfig:
     torque_gain_step: float = 0.01
     headwind_step_mps: float = 1.0
     early_gated_s: float = 10.0
+    engine_out_inertia: EngineOutInertia | None = None
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,7 @@ class LogReplay:
     torque_lag_s: float
     estimates: tuple[EstimateSummary, ...]
     trace: pd.DataFrame
+    engine_inertia_kg_m2: float = float("nan")
 
     def estimate(self, estimator: str) -> EstimateSummary:
         for entry in self.estimates:
@@ -173,6 +178,14 @@ def replay_log(
     else:
         lag_s = float(config.torque_lag)
     options = replace(config.model, torque_lag_s=lag_s)
+    engine_inertia = float("nan")
+    if config.engine_out_inertia is not None:
+        engine_inertia, _, _ = engine_inertia_fit(df, sheet, getattr(friction, "engine_torque_gain", 1.0))
+        if not np.isfinite(engine_inertia):  # too little converter slip in this log: the runs' value
+            engine_inertia = config.engine_out_inertia.engine_inertia_kg_m2
+        options = replace(options, engine_inertia_kg_m2=engine_inertia,
+                          rotating_mass_kg=config.engine_out_inertia.rotating_mass_kg,
+                          inertia_intercept_N=config.engine_out_inertia.intercept_N)
     regression = _regression(df, sheet, friction, inertia, options, gate)
     if not regression["gated"].any():
         raise EstimationError("no gated sample has the calibrated gear's friction and inertia")
@@ -220,7 +233,8 @@ def replay_log(
             trace[f"mass_{name}_std_kg"] = estimator.std_trace_.to_numpy()
         if isinstance(estimator, RLSEstimator):
             trace[f"grade_{name}_rad"] = estimator.grade_rad_.to_numpy()
-    return LogReplay(log=log, gate=gate, torque_lag_s=lag_s, estimates=tuple(estimates), trace=trace)
+    return LogReplay(log=log, gate=gate, torque_lag_s=lag_s, estimates=tuple(estimates), trace=trace,
+                     engine_inertia_kg_m2=engine_inertia)
 
 
 @dataclass(frozen=True)
@@ -268,6 +282,7 @@ def estimate_rows(
                     "n_windows": replay.gate.n_windows,
                     "duration_s": replay.gate.duration_s,
                     "torque_lag_s": replay.torque_lag_s,
+                    "engine_inertia_kg_m2": replay.engine_inertia_kg_m2,
                     "mass_per_torque_gain_kg": estimate.mass_per_torque_gain_kg,
                     "mass_per_headwind_kg_per_mps": estimate.mass_per_headwind_kg_per_mps,
                     "status": "ok",
@@ -293,7 +308,7 @@ def estimate_rows(
 ESTIMATE_COLUMNS = [
     "log", "manoeuvre", "extra_load_kg", "true_mass_kg", "estimator", "estimate_kg", "estimate_std_kg",
     "error_pct", "early_estimate_kg", "early_error_pct", "gated_s", "n_windows", "duration_s",
-    "torque_lag_s", "mass_per_torque_gain_kg", "mass_per_headwind_kg_per_mps", "status", "reason",
+    "torque_lag_s", "engine_inertia_kg_m2", "mass_per_torque_gain_kg", "mass_per_headwind_kg_per_mps", "status", "reason",
 ]
 
 

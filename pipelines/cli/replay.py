@@ -51,6 +51,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--estimators", default="paper,rls,rls_observer,kalman", help="comma-separated estimator names")
     parser.add_argument("--manoeuvre", action="append", dest="manoeuvres",
                         help=f"replay only these manoeuvres (repeatable; default: {', '.join(DEFAULT_MANOEUVRES)}; 'all')")
+    parser.add_argument("--engine-inertia", choices=("auto", "lumped"), default="auto",
+                        help="auto: eq. 1 explicit (J_E per log, engine-out equivalent mass from the manifest's "
+                             "constant_accel runs at known mass) when the manifest has them; lumped: the "
+                             "inertia calibration's equivalent mass as is")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="resampling rate of read_log [Hz]")
     parser.add_argument("--no-figures", action="store_true", help="skip the per-log figures")
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
@@ -151,16 +155,27 @@ def _do_replay(args: argparse.Namespace) -> int:
             torque_lag = float(torque_lag)
         except ValueError:
             raise ConfigError(f"--torque-lag is {args.torque_lag!r}, expected 'calibration', 'estimate' or seconds") from None
-    config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators)
-
-    output = args.output
-    all_inputs = (args.manifest, *inputs.values(), *(base / log for log in selected["log"]))
-    check_output_path(output, args.force, all_inputs)
     from logtools import read_log
 
     def load(log: str) -> pd.DataFrame:
         return read_log(base / log, dbc=inputs["dbc"], signal_map=inputs["signal_map"], rate_hz=args.rate_hz)
 
+    engine_out = None
+    runs = manifest[(manifest["manoeuvre"] == "constant_accel") & manifest["true_mass_kg"].notna()]
+    if args.engine_inertia == "auto" and len(runs):
+        missing_runs = [log for log in runs["log"] if not (base / log).is_file()]
+        if missing_runs:
+            raise ConfigError(f"{args.manifest}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
+        from pipelines.estimation.engine import fit_engine_out_inertia
+
+        lag_s = inertia.torque_lag_s if torque_lag in ("calibration", "estimate") else float(torque_lag)
+        engine_out = fit_engine_out_inertia(
+            [(str(r.log), load(str(r.log)), float(r.true_mass_kg)) for r in runs.itertuples()], sheet, friction, lag_s)
+    config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators, engine_out_inertia=engine_out)
+
+    output = args.output
+    all_inputs = (args.manifest, *inputs.values(), *(base / log for log in selected["log"]))
+    check_output_path(output, args.force, all_inputs)
     result = run_replay(selected, load, sheet, friction, inertia, config, figures=not args.no_figures)
     command = " ".join(["pipelines replay", str(args.manifest), *(f"--{k} {v}" for k, v in inputs.items()),
                         f"--torque-lag {args.torque_lag}", f"-o {output}"])
@@ -238,6 +253,10 @@ def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path],
     header = {name: f"{path} sha256 {sha256_file(path)[:16]}" for name, path in inputs.items()}
     header["gate"] = str(gate_path)
     header["torque lag"] = str(config.torque_lag)
+    eo = config.engine_out_inertia
+    header["engine inertia"] = ("lumped in the inertia calibration" if eo is None else
+                                f"eq. 1 explicit: J_E per log (runs' median {eo.engine_inertia_kg_m2:.3f} kg m^2), "
+                                "engine-out m_eq " + ", ".join(f"g{g} {m:.0f} kg" for g, m, *_ in eo.gears))
     markdown = [
         "# Mass estimation accuracy (Table 2 per estimator)", "",
         f"Command: `{command}`", "",

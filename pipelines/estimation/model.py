@@ -84,6 +84,45 @@ def converter_turbine_torque(engine_speed: np.ndarray, speed_ratio: np.ndarray, 
     return np.where(np.isfinite(ratio), sheet.torque_ratio(clipped) * pump, np.nan)
 
 
+def engine_inertia_fit(
+    df: pd.DataFrame,
+    sheet: VehicleDataSheet,
+    torque_gain: float = 1.0,
+    cutoff_hz: float = 2.0,
+    min_torque_N_m: float = 20.0,
+) -> tuple[float, float, int]:
+    """J_E of eq. 1 from one log: ``T_Ein / gain - (omega_E / K(SR))^2 = J_E dw_E/dt + T_0`` by least squares.
+
+    The converter's pump absorbs ``(omega_E / K)^2`` (data sheet); what the engine delivers beyond
+    that accelerates its own inertia (eq. 1) or drives the oil pump (``T_0``, roughly constant).
+    Samples: converter open, SR 0.2-0.85, a forward gear, no shift, torque above ``min_torque_N_m``.
+
+    Args:
+        df: canonical signals. sheet: data sheet (K(SR)). torque_gain: logged / true torque [1].
+    Returns:
+        (J_E [kg m^2], T_0 [N m], samples used).
+    """
+    time_s = df.index.to_numpy(dtype=float)
+    rate_hz = 1.0 / float(np.median(np.diff(time_s))) if time_s.size > 1 else 100.0
+    engine_speed = lowpass(df["engine_speed"].to_numpy(dtype=float), rate_hz, cutoff_hz)
+    speed_ratio = converter_speed_ratio(lowpass(df["turbine_speed"].to_numpy(dtype=float), rate_hz, cutoff_hz),
+                                        engine_speed)
+    torque = lowpass(df["engine_torque"].to_numpy(dtype=float), rate_hz, cutoff_hz) / torque_gain
+    pump = (engine_speed / sheet.capacity_factor(np.clip(np.nan_to_num(speed_ratio), 0.0, 1.0))) ** 2
+    engine_acceleration = derivative(engine_speed, time_s)
+    ok = np.isfinite(speed_ratio) & (speed_ratio > 0.2) & (speed_ratio < 0.85) & (torque > min_torque_N_m)
+    ok &= np.nan_to_num(df["gear"].to_numpy(dtype=float)) >= 1
+    for flag in ("gear_shift_active", "lockup_engaged"):
+        if flag in df.columns:
+            ok &= np.nan_to_num(df[flag].to_numpy(dtype=float), nan=1.0) < 0.5
+    ok &= np.isfinite(torque) & np.isfinite(engine_acceleration)
+    if ok.sum() < 50 or np.ptp(engine_acceleration[ok]) < 1.0:
+        return float("nan"), float("nan"), int(ok.sum())
+    design = np.stack([engine_acceleration[ok], np.ones(ok.sum())], axis=1)
+    (inertia, offset), *_ = np.linalg.lstsq(design, torque[ok] - pump[ok], rcond=None)
+    return float(inertia), float(offset), int(ok.sum())
+
+
 def rotating_inertia_force(equivalent_mass_kg: np.ndarray, wheel_acceleration: np.ndarray) -> np.ndarray:
     """Force spent accelerating the powertrain's rotating parts, ``m_eq a_x`` (eq. 7 as a mass) [N].
 
@@ -188,8 +227,14 @@ class ModelOptions:
             calibrated equivalent mass of eq. 7) or ``"converter"`` (the turbine torque from the
             converter's published curves, ``R_TC(SR) (omega_E / K(SR))^2``: independent of the
             ECU's torque estimate, its gain, delay and the engine's own inertia).
-        rotating_mass_kg: equivalent mass per gear for the ``"converter"`` route [kg] (the
-            turbine-side rotating parts; None: the inertia calibration's value).
+        rotating_mass_kg: equivalent mass per gear [kg] replacing the inertia calibration's (the
+            engine-out equivalent mass with ``engine_inertia_kg_m2``, or the turbine-side parts for
+            the ``"converter"`` route); None: the inertia calibration's value.
+        inertia_intercept_N: per gear, the constant part of eq. 7's regression [N] (with
+            ``rotating_mass_kg``); None: 0.
+        engine_inertia_kg_m2: J_E of eq. 1 [kg m^2]: when given, ``T_Eout = T_Ein - J_E dw_E/dt``
+            explicitly (and ``rotating_mass_kg`` must then be the engine-out equivalent mass);
+            None: the engine's inertia stays lumped in the calibration's equivalent mass.
     """
 
     filter_cutoff_hz: float = 2.0
@@ -198,6 +243,8 @@ class ModelOptions:
     headwind_mps: float = 0.0
     traction_source: str = "engine_torque"
     rotating_mass_kg: tuple[tuple[int, float], ...] | None = None
+    inertia_intercept_N: tuple[tuple[int, float], ...] | None = None
+    engine_inertia_kg_m2: float | None = None
 
 
 def build_regression(
@@ -248,6 +295,7 @@ def build_regression(
     overall = np.full(len(df), np.nan)
     equivalent_mass = np.full(len(df), np.nan)
     friction_force = np.full(len(df), np.nan)
+    intercept = np.zeros(len(df))
     calibrated_friction = {entry.gear for entry in friction.gears}
     calibrated_inertia = {entry.gear for entry in inertia.gears}
     for g in np.unique(gear):
@@ -258,6 +306,8 @@ def build_regression(
         equivalent_mass[rows] = inertia.equivalent_mass(int(g))
         if options.rotating_mass_kg is not None:
             equivalent_mass[rows] = dict(options.rotating_mass_kg).get(int(g), np.nan)
+        if options.inertia_intercept_N is not None:
+            intercept[rows] = dict(options.inertia_intercept_N).get(int(g), 0.0)
         friction_force[rows] = friction.friction_force(int(g), speed[rows])
 
     speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
@@ -269,11 +319,16 @@ def build_regression(
         turbine_torque = np.where(lockup, np.nan, turbine_torque)
         traction_raw = wheel_traction_force(turbine_torque, 1.0, overall, sheet.tire_effective_radius_m)
     elif options.traction_source == "engine_torque":
-        traction_raw = wheel_traction_force(torque, torque_ratio, overall, sheet.tire_effective_radius_m)
+        engine_out = torque
+        if options.engine_inertia_kg_m2 is not None:
+            # eq. 1: T_Eout = T_Ein - J_E dw_E/dt
+            engine_acceleration = derivative(lowpass(engine_speed, sample_rate_hz, cutoff), time_s)
+            engine_out = torque - options.engine_inertia_kg_m2 * engine_acceleration
+        traction_raw = wheel_traction_force(engine_out, torque_ratio, overall, sheet.tire_effective_radius_m)
     else:
         raise ValueError(f"traction_source must be 'engine_torque' or 'converter', got {options.traction_source!r}")
     traction = lowpass(traction_raw, sample_rate_hz, cutoff)
-    inertia_force = rotating_inertia_force(equivalent_mass, wheel_acceleration)
+    inertia_force = rotating_inertia_force(equivalent_mass, wheel_acceleration) + intercept
     road = friction.road_load
     air_speed = speed_filtered + options.headwind_mps
     aero = road.c_N_per_mps2 * air_speed * np.abs(air_speed)

@@ -206,10 +206,14 @@ def main() -> None:
                     "asammdf": "asammdf extract_bus_logging",
                 }[case]
                 print(f"{kind:8} {label:48} {seconds:9.2f} {rate:10.2f} {result['peak_mb']:8.0f} {reference / seconds:6.1f}x")
+            if kind == "blf":
+                decoded_share = measured["ours"]["decoded_rows"] / len(frames)
             if kind == "mf4":
                 ratio = measured["baseline"]["seconds"] / measured["ours"]["seconds"]
                 print(f"{'':8} {'(ours vs the per-frame baseline)':48} {'':9} {'':10} {'':8} {ratio:6.1f}x")
-        print(f"\nload average (1 min) at start {load_start:.1f}, at end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        print(f"\n{decoded_share:.0%} of the frames belong to a message of the DBC and are decoded (both sides); "
+              "the others are counted and skipped")
+        print(f"load average (1 min) at start {load_start:.1f}, at end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
         print("ratio: baseline time / this case's time (for MF4 ours: asammdf time / ours)")
 
 

@@ -48,6 +48,8 @@ class TableOptions:
         sideslip_weight, brake_weight: cost weights [1]; brake energy is normalised by the kinetic energy.
         brake_activity_weight: cost per full-scale swing of a brake torque (total variation over the
             front maximum): valve and pump activity, i.e. noise and wear, which a real ESP calibration limits [1].
+        regularisation: weight of |log(gains / GAIN_SCALE)|^2 in the optimised cost [1], so that the
+            gains do not wander where the cost is flat (a smoother table over mass).
         workers: processes (one mass per task).
     """
 
@@ -60,6 +62,7 @@ class TableOptions:
     sideslip_weight: float = 1.0
     brake_weight: float = 5.0
     brake_activity_weight: float = 0.1
+    regularisation: float = 0.02
     workers: int = 2
 
     @classmethod
@@ -271,7 +274,8 @@ def optimise_gains(plant: PlantParameters, v_ch: float, options: TableOptions,
     x0 = np.zeros(3) if start is None else np.log(np.array([start.kp, start.ki, start.kd]) / GAIN_SCALE)
 
     def cost(x: np.ndarray) -> float:
-        return manoeuvre_cost(plant, _gains_from_log(x), v_ch, tests, options)
+        # Tikhonov term: along directions where the manoeuvre cost is flat, stay near GAIN_SCALE
+        return manoeuvre_cost(plant, _gains_from_log(x), v_ch, tests, options) + options.regularisation * float(x @ x)
 
     simplex = np.vstack([x0, x0 + np.diag([1.2, 1.2, 1.2])])
     best = minimize(cost, x0, method="Nelder-Mead",

@@ -119,7 +119,7 @@ def main() -> int:
 
     cluster_start = time.perf_counter()
     cluster = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+                                       dashboard_address=":0", silence_logs=40)
     startup_s = time.perf_counter() - cluster_start
     try:
         address = cluster.scheduler_address

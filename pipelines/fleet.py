@@ -219,7 +219,7 @@ def _run_on_dask(function: Callable[[Any], Any], pending: list[FleetTask], worke
         where = f"scheduler {scheduler}"
     else:
         cluster = distributed.LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=logging.ERROR)
+                                           dashboard_address=":0", silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
         where = f"local cluster, {workers} worker{'s' if workers != 1 else ''}"
     futures: dict[Any, FleetTask] = {}

@@ -2,21 +2,24 @@
 same result, a bad log is reported and the others go on, an interrupted campaign resumes.
 
 Oracle: the serial in-process run of the same deterministic per-log function (for bit identity),
-and the journal's own record (for what ran).  Logs: small candump files written here (or the
-committed data_samples/ logs when they exist)."""
+and the journal's own record (for what ran).  Logs: six committed data_samples/ logs (BLF and
+candump), decoded by the pipeline's own per-log job ``decode_and_summarise`` (read_log + a signal
+summary), plus a raw-frame function over them whose result depends on float summation order."""
 
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 
 import cloudpickle
 import numpy as np
+import pandas as pd
 import pytest
 
 from logtools.cache import DirectoryJournal
-from pipelines.fleet import FleetError, FleetTask, MemoryJournal, run_fleet
+from pipelines.fleet import DecodeJob, FleetError, FleetTask, MemoryJournal, decode_and_summarise, run_fleet
 
 # The per-log functions below live in this test module, which workers cannot import: ship them by value.
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -35,80 +38,97 @@ def frame_summary(path: str) -> dict[str, float]:
             "cumulative": float(np.cumsum(payload[:, 0] / 7.0).sum())}
 
 
-def summary_that_kills_its_worker_once(argument: tuple[str, str]) -> dict[str, float]:
+def decoded_summary(job: DecodeJob) -> dict:
+    """The pipeline's per-log decode job, its DataFrame made comparable with ``==`` (exact floats)."""
+    result = decode_and_summarise(job)
+    summary = result.pop("summary")
+    result["summary"] = [tuple(row) for row in summary.itertuples(index=False)]
+    return result
+
+
+def summary_that_kills_its_worker_once(argument: tuple[DecodeJob, str]) -> dict:
     """On the first attempt at the marked log, kill the worker process (as a crash or OOM kill would)."""
-    path, marker = argument
+    job, marker = argument
     if marker and not os.path.exists(marker):
         Path(marker).write_text("killed once\n")
         os._exit(1)
-    return frame_summary(path)
+    return decoded_summary(job)
 
 
-def counting_summary(argument: tuple[str, str]) -> dict[str, float]:
-    path, count_dir = argument
-    Path(count_dir, Path(path).name).write_text("ran\n")
-    return frame_summary(path)
-
-
-def _write_candump(path: Path, seed: int, n_frames: int = 400) -> Path:
-    rng = np.random.default_rng(seed)
-    time_s = 1_700_000_000.0 + np.cumsum(rng.uniform(0.001, 0.02, n_frames))
-    lines = []
-    for t, ident, payload in zip(time_s, rng.choice([0x100, 0x1A0, 0x3F2], n_frames),
-                                 rng.integers(0, 256, (n_frames, 8)), strict=True):
-        micros = round(t * 1e6)
-        lines.append(f"({micros // 1_000_000}.{micros % 1_000_000:06d}) can0 {ident:03X}#"
-                     + "".join(f"{b:02X}" for b in payload) + "\n")
-    path.write_text("".join(lines))
-    return path
+def counting_summary(argument: tuple[DecodeJob, str]) -> dict:
+    job, count_dir = argument
+    Path(count_dir, Path(job.log_path).name).write_text("ran\n")
+    return decoded_summary(job)
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory) -> list[Path]:
-    folder = tmp_path_factory.mktemp("fleet_logs")
-    return [_write_candump(folder / f"drive_{i:02d}.log", seed=i) for i in range(6)]
+def logs(samples_dir) -> list[Path]:
+    manifest_path = samples_dir / "manifest.csv"
+    if not manifest_path.is_file():
+        pytest.skip("data_samples/ not generated")
+    manifest = pd.read_csv(manifest_path)
+    chosen = [*manifest.loc[manifest["manoeuvre"] == "launch", "log"].head(4),
+              *manifest.loc[manifest["log"].str.endswith(".log"), "log"].head(1),
+              *manifest.loc[manifest["manoeuvre"] == "constant_accel", "log"].head(1)]
+    return [samples_dir / log for log in chosen]
 
 
-def _tasks(paths, make_argument=lambda p: str(p)) -> list[FleetTask]:
+def _job(path: Path) -> DecodeJob:
+    return DecodeJob(str(path), str(path.parents[1] / "vehicle.dbc"), str(path.parents[1] / "signal_map.toml"))
+
+
+def _tasks(paths, make_argument=_job) -> list[FleetTask]:
     return [FleetTask(p.name, make_argument(p), fingerprint="v1") for p in paths]
 
 
 @pytest.fixture(scope="module")
-def serial_results(logs) -> dict[str, dict[str, float]]:
-    outcome = run_fleet(frame_summary, _tasks(logs))
+def serial_results(logs) -> dict[str, dict]:
+    outcome = run_fleet(decoded_summary, _tasks(logs))
     assert outcome.where == "serial" and not outcome.failures
     return outcome.results
 
 
-def test_local_cluster_gives_the_serial_results_bit_for_bit(logs, serial_results):
-    outcome = run_fleet(frame_summary, _tasks(logs), workers=2)
-    assert outcome.where == "local cluster, 2 workers"
+@pytest.fixture(scope="module")
+def cluster():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=40) as local_cluster:
+        yield local_cluster
+
+
+def test_local_cluster_gives_the_serial_results_bit_for_bit(logs, serial_results, cluster):
+    outcome = run_fleet(decoded_summary, _tasks(logs), scheduler=cluster.scheduler_address)
+    assert outcome.where == f"scheduler {cluster.scheduler_address}"
     assert list(outcome.results) == list(serial_results)  # task order kept
     # bit for bit: float equality, not a tolerance
     assert outcome.results == serial_results
+    raw_tasks = _tasks(logs, str)
+    on_cluster = run_fleet(frame_summary, raw_tasks, scheduler=cluster.scheduler_address)
+    assert on_cluster.results == run_fleet(frame_summary, raw_tasks).results
 
 
-def test_a_killed_worker_has_its_log_rerun_with_the_same_result(logs, serial_results, tmp_path):
+def test_a_killed_worker_has_its_log_rerun_with_the_same_result(logs, serial_results, tmp_path, cluster):
     marker = tmp_path / "killed.marker"
     victim = logs[2].name
-    tasks = _tasks(logs, lambda p: (str(p), str(marker) if p.name == victim else ""))
-    outcome = run_fleet(summary_that_kills_its_worker_once, tasks, workers=2)
+    tasks = _tasks(logs, lambda p: (_job(p), str(marker) if p.name == victim else ""))
+    outcome = run_fleet(summary_that_kills_its_worker_once, tasks, scheduler=cluster.scheduler_address)
     assert marker.is_file(), "the task did not kill its worker: the test would prove nothing"
     assert not outcome.failures
     assert outcome.results == serial_results
 
 
 def test_a_bad_log_is_reported_and_the_others_complete(logs, serial_results, tmp_path):
-    bad = tmp_path / "broken.log"
-    bad.write_text("(1700000000.000000) can0 1A0#0011\nthis is not a candump line\n")
-    missing = tmp_path / "absent.log"
-    tasks = [*_tasks(logs[:2]), FleetTask("broken.log", str(bad)), FleetTask("absent.log", str(missing))]
-    for options in ({}, {"workers": 2}):
-        outcome = run_fleet(frame_summary, tasks, **options)
-        assert set(outcome.failures) == {"broken.log", "absent.log"}
-        assert "broken.log" in outcome.failures["broken.log"]  # the reader's message names the file
-        assert "line 2" in outcome.failures["broken.log"]
-        assert "absent.log" in outcome.failures["absent.log"]
+    truncated = tmp_path / "truncated.blf"
+    truncated.write_bytes(logs[0].read_bytes()[:5000])  # a log cut off mid-container
+    missing = tmp_path / "absent.blf"
+    dbc, signal_map = _job(logs[0]).dbc_path, _job(logs[0]).signal_map_path
+    tasks = [*_tasks(logs[:2]), FleetTask("truncated.blf", DecodeJob(str(truncated), dbc, signal_map)),
+             FleetTask("absent.blf", DecodeJob(str(missing), dbc, signal_map))]
+    for options in ({}, {"workers": 2}):  # serially, and on a cluster run_fleet starts itself
+        outcome = run_fleet(decoded_summary, tasks, **options)
+        assert set(outcome.failures) == {"truncated.blf", "absent.blf"}
+        assert "truncated.blf" in outcome.failures["truncated.blf"]  # the reader's message names the file
+        assert "absent.blf" in outcome.failures["absent.blf"]
         assert outcome.results == {k: serial_results[k] for k in (logs[0].name, logs[1].name)}
 
 
@@ -116,7 +136,7 @@ def test_an_interrupted_campaign_resumes_without_rerunning_done_logs(logs, seria
     journal = DirectoryJournal(tmp_path / "out")
     count_dir = tmp_path / "ran"
     count_dir.mkdir()
-    tasks = _tasks(logs, lambda p: (str(p), str(count_dir)))
+    tasks = _tasks(logs, lambda p: (_job(p), str(count_dir)))
     finished: list[str] = []
 
     def interrupt_after_two(outcome) -> None:
@@ -143,10 +163,10 @@ def test_an_interrupted_campaign_resumes_without_rerunning_done_logs(logs, seria
 
 
 def test_campaign_options_are_checked(logs):
-    with pytest.raises(FleetError, match=r"repeated: drive_00\.log"):
-        run_fleet(frame_summary, [*_tasks(logs[:1]), *_tasks(logs[:1])])
+    with pytest.raises(FleetError, match=f"repeated: {re.escape(logs[0].name)}"):
+        run_fleet(frame_summary, [*_tasks(logs[:1], str), *_tasks(logs[:1], str)])
     with pytest.raises(FleetError, match="not both"):
-        run_fleet(frame_summary, _tasks(logs[:1]), workers=2, scheduler="tcp://127.0.0.1:1")
+        run_fleet(frame_summary, _tasks(logs[:1], str), workers=2, scheduler="tcp://127.0.0.1:1")
     journal = MemoryJournal()
-    assert run_fleet(frame_summary, _tasks(logs[:1]), journal=journal).n_run == 1
-    assert run_fleet(frame_summary, _tasks(logs[:1]), journal=journal).n_from_journal == 1
+    assert run_fleet(frame_summary, _tasks(logs[:1], str), journal=journal).n_run == 1
+    assert run_fleet(frame_summary, _tasks(logs[:1], str), journal=journal).n_from_journal == 1

@@ -83,7 +83,7 @@ def test_cached_read_log_equals_read_log_and_hits_on_second_call(samples_dir, tm
     assert (cache.misses, cache.hits) == (1, 1)
     for df in (first, second):
         pd.testing.assert_frame_equal(df, direct, check_exact=True)
-        assert df.attrs.keys() == direct.attrs.keys()
+        assert df.attrs == direct.attrs  # plain values (lists, dicts, floats, str) compare exactly
     # a damaged entry is decoded again, not trusted
     entry = next((tmp_path / "cache").rglob("*.parquet"))
     entry.write_bytes(b"not parquet")

@@ -224,7 +224,8 @@ class CoastdownResult:
 
     Attributes:
         fit: the road load averaged over directions, with covariance.
-        per_direction: one fit per direction of travel (empty when directions are unknown).
+        per_direction: one fit per direction of travel (with unknown directions, the first and
+            the second runs of the pairs).
         segment_a_N: A_s of each coast-down segment [N] (grade and wind make them differ).
         segment_b_N_per_mps: B_s of each segment [N/(m/s)] (wind makes them differ).
         notes: lines for the user.
@@ -319,8 +320,13 @@ def fit_road_load(intervals: Sequence[CoastdownIntervals], sheet: VehicleDataShe
         residual_std_N=float(np.sqrt(residual @ residual / dof)),
         grade_force_N=float(np.nanmean(grade_all)) if np.any(np.isfinite(grade_all)) else float("nan"))
     per_direction = []
+    paired = [index for pair in pairs for index in pair] if np.all(directions == 0) and len(pairs) else []
     for d in (1, -1):
-        members = [block for block in intervals if block.direction == d]
+        if paired:
+            # Unknown directions: the first run of each pair is "direction +1", the second "-1".
+            members = [intervals[pair[0 if d == 1 else 1]] for pair in pairs]
+        else:
+            members = [block for block in intervals if block.direction == d]
         if members and len(members) < n:
             a_s, b_s, c_d, cov_d, res_d = fit_road_load_segments(members, reference_mass_kg,
                                                                  rotating_mass_factor, grade_shape)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -166,8 +167,8 @@ def _do_esp(args: argparse.Namespace) -> int:
         guesses = ({load: estimate_for_load(estimates, load, str(args.mass_estimate), args.estimator) for load in loads}
                    if estimates is not None else None)
         specs = matrix_specs(loads, mass_estimates=guesses, speed_mps=speed)
-        specs = [s.__class__(**{**s.__dict__, "road_friction": args.friction_coefficient,
-                                "load_behind_rear_axle_m": args.load_position}) for s in specs]
+        specs = [replace(s, road_friction=args.friction_coefficient, load_behind_rear_axle_m=args.load_position)
+                 for s in specs]
         results = run_matrix(truth, sheet, lac, specs, with_limits=not args.no_limits)
         rows = [r.row() for r in results]
         sweep = [row for spec in specs if spec.maneuver == "dlc"
@@ -187,8 +188,6 @@ def _do_esp(args: argparse.Namespace) -> int:
                         load_behind_rear_axle_m=args.load_position)
         result = run_case(truth, sheet, lac, spec)
         if spec.maneuver in ("dlc", "iso3888-2"):
-            from dataclasses import replace
-
             limit, no_spin = stability_limit(truth, sheet, lac, spec)
             result = replace(result, stability_limit_mps=limit, extras={**result.extras, "spin_free_limit_mps": no_spin})
         rows = [result.row()]

@@ -106,7 +106,7 @@ def main() -> int:
         friction = FrictionCalibration.from_dict(read_toml(args.friction))
         inertia = InertiaCalibration.from_dict(read_toml(args.inertia))
     replay_logs = [log for log, kind in zip(manifest["log"], manifest["manoeuvre"], strict=True)
-                   if kind in ("launch", "urban", "constant_accel")] or list(manifest["log"])
+                   if kind in ("launch", "urban")] or list(manifest["log"])  # what `pipelines replay` replays
     tasks = [FleetTask(f"{log}#{copy}", ReplayJob(log, DecodeJob(str(samples / log), str(samples / "vehicle.dbc"),
                                                                  str(samples / "signal_map.toml")),
                                                   sheet, friction, inertia))

@@ -61,8 +61,8 @@ class ReplayConfig:
         torque_gain_step: relative torque change for the gain sensitivity [1].
         headwind_step_mps: headwind for the wind sensitivity [m/s].
         early_gated_s: gated time after which the running estimate is reported [s] (the 10 s target).
-        engine_out_inertia: eq. 1 explicit (``estimation.engine``): J_E fitted per log and this
-            engine-out equivalent mass per gear replace the calibration's lumped one; None: lumped.
+        engine_out_inertia: eq. 1 explicit (``estimation.engine``): its J_E and engine-out
+            equivalent mass per gear replace the calibration's lumped mass; None: lumped.
     """
 
     gate: GateConfig = field(default_factory=GateConfig)
@@ -178,10 +178,10 @@ def replay_log(
     else:
         lag_s = float(config.torque_lag)
     options = replace(config.model, torque_lag_s=lag_s)
-    engine_inertia = float("nan")
+    # this log's own J_E (eq. 1, converter relation); the runs' median if the log cannot give it
+    engine_inertia, _, _ = engine_inertia_fit(df, sheet, getattr(friction, "engine_torque_gain", 1.0))
     if config.engine_out_inertia is not None:
-        engine_inertia, _, _ = engine_inertia_fit(df, sheet, getattr(friction, "engine_torque_gain", 1.0))
-        if not np.isfinite(engine_inertia):  # too little converter slip in this log: the runs' value
+        if not np.isfinite(engine_inertia):
             engine_inertia = config.engine_out_inertia.engine_inertia_kg_m2
         options = replace(options, engine_inertia_kg_m2=engine_inertia,
                           rotating_mass_kg=config.engine_out_inertia.rotating_mass_kg,

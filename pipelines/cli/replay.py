@@ -160,23 +160,29 @@ def _do_replay(args: argparse.Namespace) -> int:
     def load(log: str) -> pd.DataFrame:
         return read_log(base / log, dbc=inputs["dbc"], signal_map=inputs["signal_map"], rate_hz=args.rate_hz)
 
+    loaded: dict[str, pd.DataFrame | Exception] = {}
+
+    def load_once(log: str) -> pd.DataFrame:
+        if log not in loaded:
+            try:
+                loaded[log] = load(log)
+            except (LogtoolsError, OSError, ValueError) as exc:
+                loaded[log] = exc
+        value = loaded[log]
+        if isinstance(value, Exception):
+            raise value
+        return value
+
     engine_out = None
     runs = manifest[(manifest["manoeuvre"] == "constant_accel") & manifest["true_mass_kg"].notna()]
     if args.engine_inertia == "auto" and len(runs):
-        missing_runs = [log for log in runs["log"] if not (base / log).is_file()]
-        if missing_runs:
-            raise ConfigError(f"{args.manifest}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
-        from pipelines.estimation.engine import fit_engine_out_inertia
-
-        lag_s = inertia.torque_lag_s if torque_lag in ("calibration", "estimate") else float(torque_lag)
-        engine_out = fit_engine_out_inertia(
-            [(str(r.log), load(str(r.log)), float(r.true_mass_kg)) for r in runs.itertuples()], sheet, friction, lag_s)
+        engine_out = _engine_out_inertia(args, runs, selected, base, load_once, sheet, friction, inertia, torque_lag)
     config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators, engine_out_inertia=engine_out)
 
     output = args.output
     all_inputs = (args.manifest, *inputs.values(), *(base / log for log in selected["log"]))
     check_output_path(output, args.force, all_inputs)
-    result = run_replay(selected, load, sheet, friction, inertia, config, figures=not args.no_figures)
+    result = run_replay(selected, load_once, sheet, friction, inertia, config, figures=not args.no_figures)
     command = " ".join(["pipelines replay", str(args.manifest), *(f"--{k} {v}" for k, v in inputs.items()),
                         f"--torque-lag {args.torque_lag}", f"-o {output}"])
     write_outputs(output, result, inputs, gate_path, config, command)
@@ -185,6 +191,18 @@ def _do_replay(args: argparse.Namespace) -> int:
     else:
         _print_summary(result, output)
     return 1 if result["failures"] else 0
+
+
+def _engine_out_inertia(args, runs, selected, base, load, sheet, friction, inertia, torque_lag):
+    """Eq. 1 explicit: engine-out m_eq from the constant-acceleration runs at known mass."""
+    from pipelines.estimation.engine import fit_engine_out_inertia
+
+    missing_runs = [log for log in runs["log"] if not (base / log).is_file()]
+    if missing_runs:
+        raise ConfigError(f"{args.manifest}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
+    lag_s = inertia.torque_lag_s if torque_lag in ("calibration", "estimate") else float(torque_lag)
+    logs = [(str(r.log), load(str(r.log)), float(r.true_mass_kg)) for r in runs.itertuples()]
+    return fit_engine_out_inertia(logs, sheet, friction, lag_s, engine_inertia_kg_m2=None)
 
 
 def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, figures: bool = True) -> dict[str, Any]:
@@ -255,7 +273,7 @@ def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path],
     header["torque lag"] = str(config.torque_lag)
     eo = config.engine_out_inertia
     header["engine inertia"] = ("lumped in the inertia calibration" if eo is None else
-                                f"eq. 1 explicit: J_E per log (runs' median {eo.engine_inertia_kg_m2:.3f} kg m^2), "
+                                f"eq. 1 explicit: J_E fitted per log (runs' median {eo.engine_inertia_kg_m2:.3f} kg m^2), "
                                 "engine-out m_eq " + ", ".join(f"g{g} {m:.0f} kg" for g, m, *_ in eo.gears))
     markdown = [
         "# Mass estimation accuracy (Table 2 per estimator)", "",

@@ -6,8 +6,9 @@ the converter slipping, the engine does not follow the wheels: in a launch its s
 then holds while the turbine catches up, so the torque its inertia takes (``J_E dw_E/dt``, eq. 1)
 is not ``m_eq a_x``.  Here the engine's part is taken out explicitly:
 
-- ``J_E`` from each log by the converter relation (``model.engine_inertia_fit``): the engine torque
-  beyond what the pump absorbs, ``(omega_E / K(SR))^2``, accelerates ``J_E``;
+- ``J_E`` by the converter relation (``model.engine_inertia_fit``): the engine torque beyond what
+  the pump absorbs, ``(omega_E / K(SR))^2``, accelerates ``J_E``; fitted on every log it is
+  applied to (calibration run or drive), the runs' median as fallback;
 - the engine-out equivalent mass per gear from the same constant-acceleration windows calib uses
   (``calib.segments.find_constant_accelerations``), eq. 7 with ``T_Eout = T_Ein - J_E dw_E/dt``:
   ``T_I / r_eff = F_w,out - R_total(v, m) - m a_meas = m_eo a_x + c`` at the known mass ``m``.
@@ -32,7 +33,7 @@ class EngineOutInertia:
     """Engine-out equivalent mass per gear (eq. 7 with eq. 1 explicit) and the engine inertia used.
 
     Attributes:
-        engine_inertia_kg_m2: median J_E over the runs [kg m^2].
+        engine_inertia_kg_m2: median J_E of the runs [kg m^2] (the replay's fallback).
         gears: per gear (gear, m_eo [kg], std [kg], intercept c [N], windows).
     """
 
@@ -54,6 +55,7 @@ def fit_engine_out_inertia(
     friction: FrictionCalibration,
     torque_lag_s: float = 0.0,
     use_accelerometer: bool = False,
+    engine_inertia_kg_m2: float | None = None,
     min_windows_for_intercept: int = 99,
     min_acceleration_spread_mps2: float = 0.2,
 ) -> EngineOutInertia:
@@ -63,6 +65,9 @@ def fit_engine_out_inertia(
         logs: (name, canonical signals, known total mass [kg]) of constant-acceleration runs.
         sheet: data sheet. friction: eq. 6 calibration (R_total; its torque gain is divided out).
         torque_lag_s: torque-signal delay [s].
+        engine_inertia_kg_m2: J_E [kg m^2] for every run (None: each run its own fit, as the
+            replay does for each drive; the median is kept as the fallback for drives too steady to
+            fit it).
         use_accelerometer: the mass side with the accelerometer (grade included, its bias too) or,
             by default, with the wheel-speed acceleration (as calib does: a bias of 0.05 m/s^2 is
             90 N on a 1810 kg car, more than a gentle run's grade on a test track).
@@ -71,19 +76,22 @@ def fit_engine_out_inertia(
 
     calibrated = sorted(entry.gear for entry in friction.gears)
     placeholder = InertiaCalibration(tuple(GearInertia(g, 0.0, 0.0) for g in calibrated), reference_mass_kg=0.0)
-    inertias, windows = [], []
-    for _, df, _ in logs:
-        inertia, _, _ = engine_inertia_fit(df, sheet, friction.engine_torque_gain)
-        if np.isfinite(inertia):
-            inertias.append(inertia)
-    if not inertias:
+    windows = []
+    own = [engine_inertia_fit(df, sheet, friction.engine_torque_gain)[0] for _, df, _ in logs]
+    finite = [value for value in own if np.isfinite(value)]
+    if engine_inertia_kg_m2 is None and not finite:
         raise EstimationError("no run lets the engine inertia be fitted (converter open, engine accelerating)")
-    engine_inertia = float(np.median(inertias))
-    options = ModelOptions(torque_lag_s=torque_lag_s, engine_inertia_kg_m2=engine_inertia)
-    for name, df, mass_kg in logs:
+    median = float(np.median(finite)) if finite else float(engine_inertia_kg_m2)
+    for (name, df, mass_kg), run_inertia in zip(logs, own, strict=True):
         segments, _ = find_constant_accelerations(df, sheet, name)
         if not segments:
             continue
+        # each run with its own J_E (as the replay does per drive), else the given / median value
+        if engine_inertia_kg_m2 is not None:
+            run_inertia = engine_inertia_kg_m2
+        elif not np.isfinite(run_inertia):
+            run_inertia = median
+        options = ModelOptions(torque_lag_s=torque_lag_s, engine_inertia_kg_m2=run_inertia)
         regression = build_regression(df, sheet, friction, placeholder, options)
         # with m_eq = 0: force_N = F_w,out - C v^2 - F_fric; take the mass side at the known mass
         regressor = regression["regressor_mps2" if use_accelerometer else "wheel_regressor_mps2"].to_numpy()
@@ -114,4 +122,5 @@ def fit_engine_out_inertia(
                       float(coefficients[1]) if with_intercept else 0.0, len(a)))
     if not gears:
         raise EstimationError("no constant-acceleration window in the runs")
-    return EngineOutInertia(engine_inertia_kg_m2=engine_inertia, gears=tuple(gears))
+    return EngineOutInertia(engine_inertia_kg_m2=median if engine_inertia_kg_m2 is None else engine_inertia_kg_m2,
+                            gears=tuple(gears))

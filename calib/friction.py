@@ -575,9 +575,13 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
         speeds = np.array([m.speed_mps for m in in_gear])
         points = []
         for group in _speed_groups(speeds, speed_tolerance_mps):
-            members = [in_gear[i] for i in group]
+            members = [in_gear[i] for i in sorted(group)]  # in the order the logs were given
             by_direction = {d: [m for m in members if m.segment.direction == d] for d in (1, -1)}
             values = np.array([m.friction_N for m in members])
+            # A run is one log: its segments share a direction unless it has a U-turn.
+            sources = list(dict.fromkeys(m.segment.source for m in members))
+            run_values = np.array([np.mean([m.friction_N for m in members if m.segment.source == source])
+                                   for source in sources])
             noise = float(np.sqrt(np.mean([m.std_N ** 2 for m in members]) / len(members)))
             grade_var = 0.0
             if by_direction[1] and by_direction[-1]:
@@ -585,20 +589,21 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
                 force = float(np.mean(means))
                 handling = "directions averaged"
                 scatter = noise
-            elif len(members) >= 2:
-                # Unknown directions: consecutive cruises are taken as a run pair in opposite
+            elif len(sources) >= 2:
+                # Unknown directions: consecutive runs (logs) are taken as a run pair in opposite
                 # directions, as for coast-downs; their mean cancels grade and wind.
-                pair_means = np.array([values[k:k + 2].mean() for k in range(0, len(members) - 1, 2)])
+                pair_means = np.array([run_values[k:k + 2].mean() for k in range(0, len(sources) - 1, 2)])
                 force = float(pair_means.mean())
                 handling = f"{pair_means.size} run pair(s) averaged"
                 scatter = float(np.std(pair_means, ddof=1) / np.sqrt(pair_means.size)) if pair_means.size >= 2 \
                     else noise
                 scatter = max(scatter, noise)
             else:
-                # One cruise: subtract the accelerometer's grade (its bias included) and count all of
+                # One run: subtract the accelerometer's grade (its bias included) and count all of
                 # it as uncertainty, since bias and grade cannot be told apart in one run.
-                correction = members[0].grade_force_N if np.isfinite(members[0].grade_force_N) else 0.0
-                force = float(values[0] - correction)
+                grades = [m.grade_force_N for m in members if np.isfinite(m.grade_force_N)]
+                correction = float(np.mean(grades)) if grades else 0.0
+                force = float(np.mean(values) - correction)
                 handling = "one run: accelerometer grade correction" if correction else "one run: no grade correction"
                 grade_var = correction ** 2
                 scatter = noise

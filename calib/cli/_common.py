@@ -162,6 +162,11 @@ def read_logs(logs: Sequence[InputLog], sheet: VehicleDataSheet, args: argparse.
         from tqdm import tqdm
 
         iterator = tqdm(logs, desc="reading logs", unit="log", file=sys.stderr, disable=None)
+    unweighed = [log for log in logs if args.mass is None and not (log.row or {}).get("true_mass_kg")
+                 and not (log.row or {}).get("extra_load_kg")]
+    if unweighed:
+        print(f"note: {len(unweighed)} log(s) without a manifest mass: taken at the data sheet's nominal "
+              f"{sheet.nominal_mass_kg:.0f} kg (pass --mass or a manifest for loaded runs)", file=sys.stderr)
     out = []
     for log in iterator:
         frame = logtools.read_log(log.path, dbc=dbc, signal_map=signal_map, rate_hz=args.rate_hz)

@@ -146,6 +146,7 @@ def _do_esp(args: argparse.Namespace) -> int:
         run_case,
         run_matrix,
         stability_limit,
+        timing_sweep,
     )
     from pipelines.esp.lac import LoadAdaptiveControl
 
@@ -171,9 +172,10 @@ def _do_esp(args: argparse.Namespace) -> int:
                  for s in specs]
         results = run_matrix(truth, sheet, lac, specs, with_limits=not args.no_limits)
         rows = [r.row() for r in results]
-        sweep = [row for spec in specs if spec.maneuver == "dlc"
-                 for row in amplitude_sweep(truth, sheet, lac, spec)] if not args.no_limits else []
-        _write_matrix_report(output, table, results, rows, args, sweep)
+        dlc_specs = [spec for spec in specs if spec.maneuver == "dlc"] if not args.no_limits else []
+        sweep = [row for spec in dlc_specs for row in amplitude_sweep(truth, sheet, lac, spec)]
+        timing = [row for spec in dlc_specs for row in timing_sweep(truth, sheet, lac, spec)]
+        _write_matrix_report(output, table, results, rows, args, sweep, timing)
     else:
         if args.load is None or args.maneuver is None:
             raise ConfigError("one case needs --load and --maneuver (or use --matrix)")
@@ -215,8 +217,12 @@ def _write_case(output: Path, result, rows: list[dict]) -> None:
         atomic_write_bytes(output / "trajectory.png", _png(figures.trajectory_figure([result], result.spec.label)))
 
 
+def _case_name(row: dict) -> str:
+    return f"{row['load_kg']:.0f} kg, " + ("no ESP" if not row["esp"] else ("LAC" if row["lac"] else "no LAC"))
+
+
 def _write_matrix_report(output: Path, table, results, rows: list[dict], args: argparse.Namespace,
-                         sweep: list[dict]) -> None:
+                         sweep: list[dict], timing: list[dict]) -> None:
     from pipelines.esp import figures
     from pipelines.report.html import HtmlReport
 
@@ -236,12 +242,20 @@ def _write_matrix_report(output: Path, table, results, rows: list[dict], args: a
         report.add_paragraph("Lateral offset reached before x = 45 m [m] (pass needs the vehicle fully in the "
                              "ISO 3888-2 side lane, then back in its own lane, no spin); / = verdict.")
         pivot = pd.DataFrame(sweep)
-        pivot["case"] = [f"{r['load_kg']:.0f} kg, " + ("no ESP" if not r["esp"] else ("LAC" if r["lac"] else "no LAC"))
-                         for r in sweep]
+        pivot["case"] = [_case_name(r) for r in sweep]
         pivot["cell"] = [f"{r['lateral_offset_reached_m']:.2f} / {'pass' if r['passed'] else 'fail'}" for r in sweep]
         report.add_table(pivot.pivot(index="case", columns="amplitude_deg", values="cell").reset_index(),
                          caption="rows: case; columns: steering-wheel amplitude [deg]")
         atomic_write_text(output / "amplitude_sweep.json", _rows_json(sweep))
+    if timing:
+        report.add_heading("Open-loop DLC with other timings (+/-120 deg)")
+        frame = pd.DataFrame(timing)
+        frame["case"] = [_case_name(r) for r in timing]
+        frame["timing"] = [f"{r['period_s']:g} s / {r['hold_s']:g} s" for r in timing]
+        frame["cell"] = ["pass" if r["passed"] else "fail: " + str(r["reason"]).split(":")[0] for r in timing]
+        report.add_table(frame.pivot(index="case", columns="timing", values="cell").reset_index(),
+                         caption="columns: sine period / straight hold between the two lane changes")
+        atomic_write_text(output / "timing_sweep.json", _rows_json(timing))
     images: dict[str, bytes] = {"gain_table.png": _png(figures.gain_table_figure(table))}
     for maneuver in dict.fromkeys(r.spec.maneuver for r in results):
         group = [r for r in results if r.spec.maneuver == maneuver]

@@ -183,6 +183,25 @@ def amplitude_sweep(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAd
     return rows
 
 
+def timing_sweep(truth: PlantParameters, sheet: VehicleDataSheet, lac: LoadAdaptiveControl, spec: CaseSpec,
+                 periods_s: tuple[float, ...] = (1.6, 2.0, 2.4, 2.8), holds_s: tuple[float, ...] = (0.5, 1.0, 2.0),
+                 settings: EspSettings = DEFAULT_SETTINGS) -> list[dict[str, object]]:
+    """The open-loop DLC (+/-120 deg) with other sine periods and holds: the paper gives no timing,
+    so its verdicts are shown for a range of them.  Rows: period_s, hold_s, passed, reason."""
+    plant = loaded_plant(truth, spec)
+    controller, _ = controller_for(sheet, lac, spec, plant.mass_kg, settings)
+    base = _manoeuvre(replace(spec, maneuver="dlc"))
+    rows = []
+    for period in periods_s:
+        for hold in holds_s:
+            man = replace(base, steer_profile=manoeuvres.double_lane_change_profile(
+                math.radians(120.0), period_s=period, hold_s=hold))
+            metric = evaluate(manoeuvres.run(plant, controller, man), plant, man)
+            rows.append({"load_kg": spec.load_kg, "esp": spec.esp, "lac": spec.lac and spec.esp, "period_s": period,
+                         "hold_s": hold, "passed": metric.passed, "reason": metric.reason})
+    return rows
+
+
 def matrix_specs(loads_kg: tuple[float, ...] = (0.0, 500.0), maneuvers: tuple[str, ...] = MANOEUVRES,
                  mass_estimates: dict[float, float] | None = None, speed_mps: float = 80 * manoeuvres.KPH
                  ) -> list[CaseSpec]:

@@ -174,9 +174,9 @@ def _do_replay(args: argparse.Namespace) -> int:
         return value
 
     engine_out = None
-    runs = manifest[(manifest["manoeuvre"] == "constant_accel") & manifest["true_mass_kg"].notna()]
-    if args.engine_inertia == "auto" and len(runs):
-        engine_out = _engine_out_inertia(args, runs, selected, base, load_once, sheet, friction, inertia, torque_lag)
+    if args.engine_inertia == "auto":
+        engine_out = engine_out_inertia_from_manifest(manifest, base, load_once, sheet, friction, inertia, torque_lag,
+                                                      source=str(args.manifest))
     config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators, engine_out_inertia=engine_out)
 
     output = args.output
@@ -193,13 +193,20 @@ def _do_replay(args: argparse.Namespace) -> int:
     return 1 if result["failures"] else 0
 
 
-def _engine_out_inertia(args, runs, selected, base, load, sheet, friction, inertia, torque_lag):
-    """Eq. 1 explicit: engine-out m_eq from the constant-acceleration runs at known mass."""
+def engine_out_inertia_from_manifest(manifest: pd.DataFrame, base: Path, load, sheet, friction, inertia,
+                                     torque_lag: str | float = "calibration", source: str = "manifest"):
+    """Eq. 1 explicit (``estimation.engine``): the engine-out equivalent mass from the manifest's
+    ``constant_accel`` rows with a known mass; None when there are none (then the replay keeps the
+    calibration's lumped equivalent mass).  ``load(log)`` returns a log's canonical signals; pass
+    the result as ``ReplayConfig(engine_out_inertia=...)``."""
     from pipelines.estimation.engine import fit_engine_out_inertia
 
-    missing_runs = [log for log in runs["log"] if not (base / log).is_file()]
+    runs = manifest[(manifest["manoeuvre"] == "constant_accel") & manifest["true_mass_kg"].notna()]
+    if runs.empty:
+        return None
+    missing_runs = [log for log in runs["log"] if not (Path(base) / log).is_file()]
     if missing_runs:
-        raise ConfigError(f"{args.manifest}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
+        raise ConfigError(f"{source}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
     lag_s = inertia.torque_lag_s if torque_lag in ("calibration", "estimate") else float(torque_lag)
     logs = [(str(r.log), load(str(r.log)), float(r.true_mass_kg)) for r in runs.itertuples()]
     return fit_engine_out_inertia(logs, sheet, friction, lag_s, engine_inertia_kg_m2=None)

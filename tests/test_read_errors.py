@@ -202,3 +202,19 @@ def test_half_written_last_asc_line(tmp_path):
     with pytest.warns(UserWarning, match="dropped the half-written last line"):
         frames = read_frames(path, allow_truncated=True)
     assert len(frames) == 1 and frames.metadata["truncated"]["line"] == 4
+
+
+def test_truncated_mcap(tmp_path):
+    frames = rav4_frames()  # 98,800 frames: two 1 MiB MCAP chunks, the cut falls in the second
+    raw = write_frames(frames, tmp_path / "good.mcap").read_bytes()
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(LogFormatError, match=r"cut.mcap: MCAP summary unreadable .*allow_truncated=True"):
+        read_frames(path)
+    with pytest.warns(UserWarning, match="kept them"):
+        kept = read_frames(path, allow_truncated=True)
+    # The frames before the damage, exactly: a prefix of what was written (chunks are whole or lost).
+    assert 0 < len(kept) < len(frames)
+    assert kept.metadata["truncated"]["frames_read"] == len(kept)
+    np.testing.assert_array_equal(kept.frame_id, frames.frame_id[: len(kept)])
+    np.testing.assert_array_equal(kept.data, frames.data[: len(kept)])

@@ -104,7 +104,15 @@ def read_mcap_frames(
         except Exception as exc:  # mcap raises its own errors for a damaged summary
             summary, info = None, {}
             if not allow_truncated:
-                raise LogFormatError(f"{path}: MCAP summary unreadable ({exc}); read with allow_truncated=True to scan what is there") from None
+                raise LogFormatError(
+                    f"{path}: MCAP summary unreadable ({exc}); the file is truncated or damaged "
+                    f"(read with allow_truncated=True to keep the frames before the damage)"
+                ) from None
+            # No usable summary: stream the records from the start up to the damage.
+            from mcap.reader import NonSeekingReader
+
+            stream.seek(0)
+            reader = NonSeekingReader(stream)
         if summary is not None:
             frame_channels = {cid for cid, c in summary.channels.items() if c.message_encoding == FRAME_ENCODING}
             if not frame_channels:
@@ -126,7 +134,7 @@ def read_mcap_frames(
             message_text = f"{path}: MCAP data unreadable after {count} frames ({type(exc).__name__}: {exc})"
             if not allow_truncated:
                 raise LogFormatError(message_text + "; read with allow_truncated=True to keep them") from None
-            truncated = {"frames_read": count}
+            truncated = {"frames_read": count, "bytes_total": path.stat().st_size}
             warnings.warn(message_text + "; kept them", stacklevel=2)
     n = len(payloads)
     if summary is not None and n == 0 and not frame_channels:

@@ -90,3 +90,25 @@ def test_python_can_written_blf_with_objects_split_across_containers(tmp_path):
     # python-can writes channel c as c + 1.
     np.testing.assert_array_equal(ours.bus, expected.bus + 1)
     np.testing.assert_allclose(ours.time_s + ours.start_time, expected.time_s + expected.start_time, atol=2e-6)
+
+
+def test_uncompressed_containers_from_python_can(tmp_path):
+    # python-can writes method 0 (stored) containers with compression_level=0.
+    expected = rav4_frames(limit=3_000)
+    path = tmp_path / "stored.blf"
+    with can.BLFWriter(str(path), compression_level=0) as writer:
+        for row in range(len(expected)):
+            writer.on_message_received(
+                can.Message(
+                    timestamp=expected.start_time + expected.time_s[row],
+                    arbitration_id=int(expected.frame_id[row]),
+                    data=bytes(expected.data[row, :8]),
+                    channel=int(expected.bus[row]),
+                    is_extended_id=False,
+                )
+            )
+    ours = read_frames(path)
+    oracle = frames_from_messages(python_can_messages(path), bus_offset=1)
+    oracle.time_s = oracle.time_s + oracle.start_time - ours.start_time
+    assert_same_frames(ours, oracle, time_tolerance_s=1e-6)
+    assert len(ours) == len(expected)

@@ -79,3 +79,12 @@ def test_python_can_written_rav4_log(tmp_path):
     # Tolerance 1 µs: candump's resolution; python-can formats float absolute times.
     assert_same_frames(frames, expected, time_tolerance_s=1.5e-6)
     assert frames.metadata["bus_names"] == {0: "can0", 1: "can1"}
+
+
+def test_crlf_lines_and_direction_tokens(tmp_path):
+    path = tmp_path / "crlf.log"
+    path.write_bytes(b"(1436509052.249713) can0 123#DEADBEEF R\r\n(1436509052.249800) can0 124#01 T\r\n")
+    frames = read_frames(path)
+    messages = python_can_messages(path)  # python-can reads the trailing direction token too
+    assert frames.frame_id.tolist() == [m.arbitration_id for m in messages] == [0x123, 0x124]
+    assert [bytes(frames.data[i, : frames.length[i]]) for i in range(2)] == [bytes(m.data) for m in messages]

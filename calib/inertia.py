@@ -85,21 +85,21 @@ def estimate_torque_lag(logs: Sequence[LogInput], sheet: VehicleDataSheet, max_l
     sum dF(t + lag) * da(t) / (|dF| |da|) is refined by a parabola through the peak.
     """
     criteria = criteria or SegmentCriteria()
+    if not logs:
+        raise CalibrationError(f"cannot estimate the torque lag without logs; need {MANOEUVRE_HELP['constant_accel']}")
     window_s = criteria.derivative_window_s
-    lags = None
-    numerators = denominators_f = denominators_a = None
+    interval = sample_interval(logs[0].frame)
+    steps = round(max_lag_s / interval)
+    lags = np.arange(-steps, steps + 1)
+    numerators = np.zeros(lags.size)
+    denominators_f = np.zeros(lags.size)
+    denominators_a = np.zeros(lags.size)
     total = 0
-    interval = None
     for log in logs:
         frame = log.frame
         dt = sample_interval(frame)
-        if interval is None:
-            interval = dt
-            steps = round(max_lag_s / dt)
-            lags = np.arange(-steps, steps + 1)
-            numerators = np.zeros(lags.size)
-            denominators_f = np.zeros(lags.size)
-            denominators_a = np.zeros(lags.size)
+        if abs(dt - interval) > 1e-9:
+            raise CalibrationError(f"{log.source}: sample interval {dt} s differs from {interval} s of the first log")
         window = max(5, round(window_s / dt) | 1)
         margin = window // 2  # the filter's edge samples see outside the stretch
         mask, gear = _fixed_gear_mask(frame, criteria, margin)
@@ -126,7 +126,7 @@ def estimate_torque_lag(logs: Sequence[LogInput], sheet: VehicleDataSheet, max_l
             denominators_f[index] += float(f @ f)
             denominators_a[index] += float(a @ a)
         total += int(usable.sum())
-    if lags is None or total == 0 or not np.any(denominators_f):
+    if total == 0 or not np.any(denominators_f):
         raise CalibrationError("cannot estimate the torque lag: no fixed-gear stretch with torque and wheel "
                                f"speeds; need {MANOEUVRE_HELP['constant_accel']}")
     correlations = numerators / np.sqrt(np.maximum(denominators_f * denominators_a, 1e-300))

@@ -212,7 +212,11 @@ def save_figures(figures: dict[str, Any], folder: Path, force: bool) -> list[Pat
     written = []
     for name, figure in figures.items():
         target = check_output_path(folder / f"{name}.png", force)
-        atomic_write(target, lambda stream, fig=figure: fig.savefig(stream, format="png", dpi=110))
+
+        def write(stream: Any, fig: Any = figure) -> None:
+            fig.savefig(stream, format="png", dpi=110)
+
+        atomic_write(target, write)
         plt.close(figure)
         written.append(target)
     return written

@@ -141,7 +141,7 @@ def test_cones_hit_counts_the_cones_under_the_body() -> None:
 
 
 def test_reference_lag_is_the_mean_delay_of_the_bicycle_step_response() -> None:
-    # Reference: the linear 2-DOF bicycle state-space model (Mitschke & Wallentowitz ch. 30) stepped with
+    # Reference: the linear 2-DOF bicycle state-space model (Mitschke & Wallentowitz, linear single-track model) stepped with
     # scipy.signal; mean delay = integral of (1 - r(t)/r_ss) dt. Tolerance 2 % (time grid of the integral).
     from scipy import signal
 

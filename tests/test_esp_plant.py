@@ -31,7 +31,7 @@ def _steady_yaw_rate(plant: PlantParameters, speed: float, road_wheel_angle: flo
 
 @pytest.mark.parametrize("speed", [15.0, 25.0])
 def test_small_angle_yaw_rate_gain_matches_linear_bicycle_model(truth: PlantParameters, speed: float) -> None:
-    # Reference: linear bicycle model r/delta = v / (L + K v^2) (Gillespie 1992 eq. 6-19) with K from
+    # Reference: linear bicycle model r/delta = v / (L + K v^2) (Gillespie 1992, ch. 6) with K from
     # the tires' cornering stiffness at static load; a_y < 1 m/s^2 here. Tolerance 5 % (the issue's).
     delta = 0.004
     gain = _steady_yaw_rate(truth, speed, delta) / delta
@@ -41,7 +41,7 @@ def test_small_angle_yaw_rate_gain_matches_linear_bicycle_model(truth: PlantPara
 
 def test_iso4138_constant_speed_understeer_gradient(truth: PlantParameters) -> None:
     # ISO 4138 constant-speed method (slowly increasing steer at 25 m/s): K = d(delta)/d(a_y) - L / v^2
-    # over 0.5..3 m/s^2. Reference: the design gradient m_f/C_f - m_r/C_r (Gillespie eq. 6-15).
+    # over 0.5..3 m/s^2. Reference: the design gradient m_f/C_f - m_r/C_r (Gillespie 1992, ch. 6).
     # Tolerance 10 %: load transfer already softens the axles a little at 3 m/s^2.
     speed = 25.0
     duration = 20.0
@@ -61,7 +61,7 @@ def test_iso4138_constant_speed_understeer_gradient(truth: PlantParameters) -> N
 
 def test_iso4138_constant_radius_understeer_gradient(truth: PlantParameters) -> None:
     # ISO 4138 constant-radius method: a driver holds a 100 m circle while the speed rises at 0.1 m/s^2;
-    # delta = L/R + K a_y. References: the design gradient (Gillespie eq. 6-15), tolerance 10 %; the
+    # delta = L/R + K a_y. References: the design gradient (Gillespie 1992, ch. 6), tolerance 10 %; the
     # Ackermann angle L/R at a_y -> 0, tolerance 3 %.
     from pipelines.esp.manoeuvres import DEFAULT_DRIVER
 

@@ -45,7 +45,7 @@ def test_characteristic_speed_fit_recovers_a_bicycle_model() -> None:
 
 
 def test_fitted_characteristic_speed_of_the_design_plant_matches_its_linear_gradient() -> None:
-    # Reference: v_ch = sqrt(L / K) with K = m_f/C_f - m_r/C_r of the tires (Gillespie eq. 6-15, 6-21).
+    # Reference: v_ch = sqrt(L / K) with K = m_f/C_f - m_r/C_r of the tires (Gillespie 1992, ch. 6).
     # Tolerance 8 %: the fit runs at a_y = 2 m/s^2 where load transfer adds a little understeer.
     plant = design_plant(SHEET)
     speeds = np.array([10.0, 15.0, 20.0, 25.0, 30.0])

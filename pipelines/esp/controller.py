@@ -131,8 +131,8 @@ def bicycle_yaw_lag_s(speed: float, mass: float, yaw_inertia: float, a: float, b
                       c_rear: float) -> float:
     """Equivalent first-order lag of the 2-DOF bicycle's yaw-rate response to steering [s].
 
-    r/delta = G (1 + T_z s) / (1 + (2 zeta / omega_n) s + s^2 / omega_n^2) (Mitschke & Wallentowitz,
-    *Dynamik der Kraftfahrzeuge*, 2014, ch. 30); its step response's mean delay behind the steady
+    r/delta = G (1 + T_z s) / (1 + (2 zeta / omega_n) s + s^2 / omega_n^2) (linear single-track
+    model, e.g. Mitschke & Wallentowitz, *Dynamik der Kraftfahrzeuge*); its step response's mean delay behind the steady
     state is 2 zeta / omega_n - T_z, used as the lag.  speed [m/s], mass [kg], yaw_inertia [kg m^2],
     a, b: CG to axles [m], c_front, c_rear: axle cornering stiffnesses [N/rad].
     """

@@ -6,13 +6,13 @@ accelerations a_x, a_y [m/s^2] that drive the quasi-static load transfer.  Wheel
 RR; body axes x forward, y left, z up (ISO 8855), so a left turn has r > 0 and a_y > 0.
 
 Physics (each in the function that implements it):
-- Pacejka magic formula 5.2 pure slip (Pacejka, *Tire and Vehicle Dynamics*, 3rd ed. 2012, eq. 4.E7-4.E30)
+- Pacejka magic formula 5.2 pure slip (Pacejka, *Tire and Vehicle Dynamics*, 3rd ed. 2012, ch. 4)
   with the degressive cornering-stiffness law ``K_y = p_Ky1 F_z0 sin(2 atan(F_z / (p_Ky2 F_z0)))``
-  (eq. 4.E25) and load-dependent friction ``mu = p_Dy1 (1 + p_Dy2 dfz)`` (eq. 4.E23);
-- combined slip by the cosine weighting functions G_xa, G_yk (eq. 4.E50-4.E64, shifts neglected);
+  and load-dependent friction ``mu = p_Dy1 (1 + p_Dy2 dfz)`` (camber, shifts and scaling factors omitted);
+- combined slip by the MF cosine weighting functions G_xa, G_yk (shifts neglected);
 - quasi-static load transfer: longitudinal ``dFz = m a_x h / L``, lateral per axle
   ``dFz = chi m a_y h / t`` with roll-stiffness share chi (Gillespie, *Fundamentals of Vehicle
-  Dynamics*, 1992, eq. 6-34 without roll-centre heights), lagged by a first-order roll/pitch time;
+  Dynamics*, 1992, ch. 6, without roll-centre heights), lagged by a first-order roll/pitch time;
 - front compliance steer ``delta_eff = delta - c_s F_y,front`` (Gillespie, ch. 6 "compliance steer");
 - brake torque per wheel: first-order actuator lag, clipped to the axle's maximum;
 - wheel spin ``J_w domega/dt = T_drive - T_brake - R F_x`` integrated semi-implicitly (the tire's
@@ -84,8 +84,8 @@ class TireParameters:
     combined_by1: float = 6.461
     combined_by2: float = 4.196
     combined_cy1: float = 1.081
-    source: str = ("Pacejka 2012, Appendix 3, MF 5.2 set of a 205/60R15 passenger-car tire; "
-                   "F_z0 scaled to the static wheel load")
+    source: str = ("after the MF 5.2 example set of a 205/60R15 passenger-car tire in Pacejka 2012 "
+                   "(values as recalled, not re-checked against the book); F_z0 scaled to the static wheel load")
 
     def to_array(self) -> np.ndarray:
         return np.array([
@@ -98,7 +98,7 @@ class TireParameters:
         ], dtype=np.float64)
 
     def cornering_stiffness(self, vertical_load_N: float | np.ndarray) -> np.ndarray:
-        """K_y(F_z) = p_Ky1 F_z0 sin(2 atan(F_z / (p_Ky2 F_z0))) [N/rad] (Pacejka 2012 eq. 4.E25)."""
+        """K_y(F_z) = p_Ky1 F_z0 sin(2 atan(F_z / (p_Ky2 F_z0))) [N/rad] (Pacejka 2012, ch. 4, MF 5.2)."""
         fz = np.asarray(vertical_load_N, dtype=float)
         return self.cornering_stiffness_factor * self.nominal_load_N * np.sin(
             2.0 * np.arctan(fz / (self.stiffness_peak_load_factor * self.nominal_load_N)))
@@ -187,7 +187,7 @@ class PlantParameters:
         return c_front / (1.0 + self.front_compliance_steer_rad_per_N * c_front), c_rear
 
     def understeer_gradient_rad_per_mps2(self) -> float:
-        """Linear understeer gradient K = m_f / C_f - m_r / C_r [rad/(m/s^2)] (Gillespie eq. 6-15)."""
+        """Linear understeer gradient K = m_f / C_f - m_r / C_r [rad/(m/s^2)] (Gillespie 1992, ch. 6)."""
         c_front, c_rear = self.axle_cornering_stiffness_N_per_rad()
         mass_front = self.mass_kg * self.rear_axle_to_cg_m / self.wheelbase_m
         mass_rear = self.mass_kg * self.front_axle_to_cg_m / self.wheelbase_m
@@ -285,8 +285,8 @@ class PlantParameters:
         """The simulated test vehicle's lateral truth: what the ESP never sees.
 
         Differs from the design model the way a real car differs from its data-sheet model: its
-        own tires (a stiffer-carcass SUV tire: p_Ky1, p_Ky2, p_Dy2, E_y as for an all-season
-        235/60R18, within the range Pacejka 2012 Table 4.2 gives), a slightly larger dynamic
+        own tires (an all-season SUV tire: p_Ky1, p_Ky2, p_Dy2, E_y a few to 30 % off the
+        design model's generic set, typical passenger-car magnitudes), a slightly larger dynamic
         index (roof rack, tow hitch), a front-biased anti-roll set-up and measured compliance steer.
         Not tuned to any ESP result.
         """
@@ -295,7 +295,7 @@ class PlantParameters:
             nominal_load_N=nominal_load, cornering_stiffness_factor=14.6, stiffness_peak_load_factor=1.80,
             lateral_shape=1.30, lateral_friction_load_sensitivity=-0.09, lateral_curvature=-0.70,
             slip_stiffness_factor=20.0,
-            source="hidden truth: all-season SUV tire, MF 5.2 coefficients within Pacejka 2012 Table 4.2 ranges",
+            source="hidden truth: all-season SUV tire, typical passenger-car MF 5.2 magnitudes",
         )
         plant = cls.from_data_sheet(
             sheet, tire=tire, dynamic_index=1.0, front_roll_stiffness_share=0.62,
@@ -328,7 +328,7 @@ class PlantParameters:
 @njit(cache=True, fastmath=False)
 def tire_forces(slip_ratio: float, slip_angle: float, vertical_load: float, road_friction: float,
                 t: np.ndarray) -> tuple[float, float]:
-    """Combined-slip magic formula (Pacejka 2012 eq. 4.E9-4.E30 pure, 4.E50-4.E64 combined).
+    """Combined-slip magic formula (Pacejka 2012, ch. 4: MF pure slip and combined-slip weighting functions).
 
     slip_ratio kappa [1] (positive: driving), slip_angle alpha [rad] (positive: the wheel's
     velocity points left of its heading), vertical_load F_z [N], road_friction: peak friction
@@ -390,7 +390,7 @@ def plant_step(state: np.ndarray, steering_wheel_angle: float, brake_command: np
         limit = p[P_BRAKE_MAX_F] if i < 2 else p[P_BRAKE_MAX_R]
         cmd = min(max(brake_command[i], 0.0), limit)
         state[S_BRAKE + i] += dt / p[P_TAU_BRAKE] * (cmd - state[S_BRAKE + i])
-    # quasi-static load transfer from the lagged accelerations (Gillespie eq. 6-34)
+    # quasi-static load transfer from the lagged accelerations (Gillespie 1992, ch. 6)
     ax_l = state[S_AX]
     ay_l = state[S_AY]
     fz_front = 0.5 * (mass * g * b - mass * ax_l * h) / wheelbase

@@ -38,6 +38,6 @@ def reference_yaw_rate(speed_mps: np.ndarray | float, road_wheel_angle_rad: np.n
 
 def steady_state_yaw_rate_gain(speed_mps: np.ndarray | float, wheelbase_m: float,
                                understeer_gradient_rad_per_mps2: float) -> np.ndarray:
-    """Linear bicycle model steady-state gain r / delta = v / (L + K v^2) [1/s] (Gillespie eq. 6-19)."""
+    """Linear bicycle model steady-state gain r / delta = v / (L + K v^2) [1/s] (Gillespie 1992, ch. 6)."""
     speed = np.asarray(speed_mps, dtype=float)
     return speed / (wheelbase_m + understeer_gradient_rad_per_mps2 * speed**2)

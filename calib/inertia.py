@@ -395,8 +395,20 @@ def regress_inertia_anchored(windows: Sequence[InertiaWindow], gear: int) -> Ine
     x = np.array([w.acceleration_mps2 for w in windows])
     y = np.array([float(np.mean(w.sample_force_N - np.nan_to_num(coefficients[1 + i]) * w.sample_speed_step_mps))
                   for i, w in enumerate(windows)])
-    return InertiaRegression(gear, float(coefficients[0]), std, 0.0, r_squared, float("nan"), x, y, count,
-                             float(sum(w.segment.duration_s for w in windows)), False, 0.0, "anchored")
+    # Residual trend: a quadratic through the origin over the window points (y = m x + q x^2); its
+    # share at the largest a_x says how far T_I is from proportional to a_x.
+    curvature_effect, curvature_t = 0.0, float("nan")
+    if count >= 3:
+        quadratic = np.stack([x, x * x], axis=1)
+        (slope, q), *_ = np.linalg.lstsq(quadratic, y, rcond=None)
+        a_max = float(np.max(np.abs(x)))
+        curvature_effect = float(abs(q) * a_max**2 / max(abs(slope * a_max), 1e-9))
+        residual = y - quadratic @ np.array([slope, q])
+        dof = count - 2
+        q_var = float(residual @ residual) / dof * float(np.linalg.pinv(quadratic.T @ quadratic)[1, 1])
+        curvature_t = float(q / np.sqrt(q_var)) if q_var > 0 else float("inf")
+    return InertiaRegression(gear, float(coefficients[0]), std, 0.0, r_squared, curvature_t, x, y, count,
+                             float(sum(w.segment.duration_s for w in windows)), False, curvature_effect, "anchored")
 
 
 def regress_inertia(windows: Sequence[InertiaWindow], gear: int, min_windows: int = 3,

@@ -45,7 +45,8 @@ def _do_inertia(args: argparse.Namespace) -> int:
                                torque_lag_s=args.torque_lag, sources=sources)
     calibration = result.calibration
     data = calibration.to_dict()
-    data["regression"] = [{"gear": r.gear, "intercept_N": r.intercept_N, "curvature_t": r.curvature_t,
+    data["regression"] = [{"gear": r.gear, "method": r.method, "intercept_N": r.intercept_N,
+                           "curvature_t": r.curvature_t, "curvature_effect": r.curvature_effect,
                            "through_origin": r.through_origin, "acceleration_mps2": list(map(float, r.acceleration_mps2)),
                            "inertia_force_N": list(map(float, r.inertia_force_N))} for r in result.regressions]
     data["lag"] = {"torque_lag_s": result.lag.lag_s, "correlation": result.lag.correlation,

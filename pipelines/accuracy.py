@@ -182,6 +182,8 @@ def mass_figure(trace: pd.DataFrame, log: str, true_mass_kg: float | None, estim
     if true_mass_kg is not None and np.isfinite(true_mass_kg):
         axes.axhline(true_mass_kg, color="k", ls="--", lw=1.0, label=f"true mass {true_mass_kg:.0f} kg")
         axes.set_ylim(true_mass_kg * 0.8, true_mass_kg * 1.2)
+    if time_s.size:
+        axes.set_xlim(time_s[0], time_s[-1])
     axes.set_xlabel("time [s]")
     axes.set_ylabel("estimated mass [kg]")
     axes.set_title(f"{log}: estimated mass (shaded: gate open)")

@@ -183,7 +183,7 @@ def _do_replay(args: argparse.Namespace) -> int:
     all_inputs = (args.manifest, *inputs.values(), *(base / log for log in selected["log"]))
     check_output_path(output, args.force, all_inputs)
     result = run_replay(selected, load_once, sheet, friction, inertia, config, figures=not args.no_figures)
-    command = " ".join(["pipelines replay", str(args.manifest), *(f"--{k} {v}" for k, v in inputs.items()),
+    command = " ".join(["pipelines replay", str(args.manifest), *(f"--{k.replace('_', '-')} {v}" for k, v in inputs.items()),
                         f"--torque-lag {args.torque_lag}", f"-o {output}"])
     write_outputs(output, result, inputs, gate_path, config, command)
     if args.json:

@@ -174,7 +174,7 @@ def simulate(plant: PlantParameters, controller: np.ndarray, speed_mps: float, d
     if steer_profile is None and path is None and circle_radius_m is None:
         raise ValueError("simulate needs a steering profile, a path or a circle to follow")
     mode = 0 if steer_profile is not None else (1 if path is not None else 2)
-    if mode == 2:
+    if mode == 2 and circle_radius_m is not None:
         path = (np.array([float(circle_radius_m), 0.0]), np.zeros(2))
     profile = np.asarray(steer_profile if steer_profile is not None else np.zeros(1), dtype=np.float64)
     path_x, path_y = (np.asarray(path[0], float), np.asarray(path[1], float)) if path is not None else (

@@ -208,7 +208,7 @@ def demo_output(samples_dir, tmp_path_factory) -> Path:
         pytest.skip("data_samples/ not generated")
     output = tmp_path_factory.mktemp("demo") / "out"
     status = pipelines_main(["demo", "--samples", str(samples_dir), "-o", str(output),
-                             "--stages", "decode,friction,inertia"])
+                             "--stages", "friction,inertia"])
     assert status == 0
     return output
 

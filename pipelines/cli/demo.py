@@ -273,94 +273,136 @@ def _stage_calib_inertia(args, samples, manifest, output, state):
                        data=data, section=section)
 
 
+def _replay_with_command(samples: Path, state: dict, target: Path) -> tuple[int, Any, str]:
+    """`pipelines replay MANIFEST --vehicle --friction --inertia -o OUT --json` in this process."""
+    from pipelines.cli import main as pipelines_main
+
+    argv = ["replay", str(samples / "manifest.csv"), "--vehicle", str(samples / "vehicle.toml"),
+            "--friction", str(state["friction"]), "--inertia", str(state["inertia"]), "-o", str(target),
+            "--force", "--json"]
+    status, stdout = _run_command(pipelines_main, argv)
+    return status, _json_from(stdout) if status in (0, 1) else None, "pipelines " + " ".join(argv)
+
+
+def _replay_on_fleet(args, samples: Path, state: dict, output: Path, target: Path) -> tuple[int, Any, str]:
+    """The same replay as `pipelines replay` (its defaults, its writer), one log per Dask task."""
+    from calib.results import FrictionCalibration, InertiaCalibration
+    from calib.vehicle import VehicleDataSheet
+    from logtools.cache import DirectoryJournal
+    from logtools.io import read_toml
+    from pipelines.cli import replay as replay_command
+    from pipelines.estimation.gate import GateConfig
+    from pipelines.fleet import DecodeJob, decode_log, replay_campaign
+    from pipelines.replay import ESTIMATOR_NAMES, ReplayConfig
+
+    inputs = {"vehicle": samples / "vehicle.toml", "friction": Path(state["friction"]),
+              "inertia": Path(state["inertia"]), "dbc": samples / "vehicle.dbc", "signal_map": samples / "signal_map.toml"}
+    sheet = VehicleDataSheet.from_dict(read_toml(inputs["vehicle"]), source=str(inputs["vehicle"]))
+    friction = FrictionCalibration.from_dict(read_toml(inputs["friction"]), source=str(inputs["friction"]))
+    inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))
+    gate_path = Path(replay_command.__file__).resolve().parents[1] / "gate_defaults.toml"
+    manifest = replay_command.read_manifest(samples / "manifest.csv")
+    cache_dir = None if args.no_cache else str(output / "cache")
+
+    def load(log: str) -> pd.DataFrame:
+        return decode_log(DecodeJob(str(samples / log), str(inputs["dbc"]), str(inputs["signal_map"]), cache_dir,
+                                    vehicle="sample_suv", rate_hz=REPLAY_RATE_HZ))
+
+    settings: dict[str, Any] = {"gate": GateConfig.from_dict(read_toml(gate_path), source=str(gate_path)),
+                                "torque_lag": "calibration", "estimators": ESTIMATOR_NAMES}
+    # the replay command's default "--engine-inertia auto": eq. 1 explicit from the constant-acceleration runs
+    if hasattr(replay_command, "engine_out_inertia_from_manifest") and \
+            "engine_out_inertia" in ReplayConfig.__dataclass_fields__:
+        settings["engine_out_inertia"] = replay_command.engine_out_inertia_from_manifest(
+            manifest, samples, load, sheet, friction, inertia, "calibration", source=str(samples / "manifest.csv"))
+    config = ReplayConfig(**settings)
+    selected = manifest[manifest["manoeuvre"].isin(replay_command.DEFAULT_MANOEUVRES)]
+    from tqdm import tqdm
+
+    with tqdm(total=len(selected), desc="replay", unit="log", file=sys.stderr, leave=False) as bar:
+        result, outcome = replay_campaign(
+            selected, samples, {**inputs, "gate": gate_path}, sheet, friction, inertia, config,
+            cache_dir=cache_dir, vehicle="sample_suv", rate_hz=REPLAY_RATE_HZ, workers=args.workers,
+            scheduler=args.scheduler, journal=DirectoryJournal(output / "journal" / "replay"),
+            progress=lambda _: bar.update())
+    command = (f"pipelines replay {samples / 'manifest.csv'} --vehicle {inputs['vehicle']} --friction "
+               f"{inputs['friction']} --inertia {inputs['inertia']} -o {target}   # run as a fleet: {outcome.where}, "
+               f"{outcome.n_from_journal} logs from the journal")
+    replay_command.write_outputs(target, result, inputs, gate_path, config, command)
+    return (1 if result["failures"] else 0), replay_command.json_summary(result), command
+
+
+def replay_section(data: dict, figures_dir: Path, command: str):
+    """The replay's part of the demo report, from its JSON rows (``--json``) and its figure files."""
+    from pipelines.report.html import HtmlReport
+
+    section = HtmlReport("Replay: mass estimation, Table 2 per estimator")
+    section.add_code(command)
+    section.add_paragraph("Targets (issue 5): error of the average within 0.5 %, every single test within 3 %, "
+                          "within 5 % after 10 s of gated driving. The paper's field result: average within 1.5 %, "
+                          "single tests up to 11 %.")
+    table = pd.DataFrame(data.get("table", []))
+    if not table.empty and "estimator" in table.columns:
+        for estimator, group in table.groupby("estimator", sort=False):
+            section.add_table(group.drop(columns="estimator"), caption=f"Table 2, estimator {estimator}",
+                              float_format=".2f", index=False)
+    if data.get("early_10s"):
+        section.add_table(pd.DataFrame(data["early_10s"]), caption="Running estimate after 10 s of gated driving",
+                          float_format=".2f", index=False)
+    if data.get("failed"):
+        section.add_table(pd.DataFrame(data["failed"]), caption="Logs without an estimate", index=False)
+    if data.get("gate"):
+        gate = data["gate"]
+        section.add_table(pd.DataFrame({"threshold": list(gate), "value": list(gate.values())}),
+                          caption="Gate thresholds used (Table 1 and additions)", index=False)
+    if data.get("tests"):
+        with section.details("Per-test estimates"):
+            section.add_table(pd.DataFrame(data["tests"]), caption="Per test", float_format=".2f", index=False)
+    pngs = sorted(figures_dir.glob("*.png")) if figures_dir.is_dir() else []
+    if pngs:
+        with section.details(f"Fig. 3-style plots: estimated mass over time, {len(pngs)} logs"):
+            for path in pngs:
+                section.add_figure(path.read_bytes(), caption=path.stem)
+    return section
+
+
 def _stage_replay(args, samples, manifest, output, state):
-    """``pipelines replay`` on the launches and urban drives, one log per fleet task (serial or on
-    Dask, resumable through OUT/journal/replay), written by the replay command's own writer."""
+    """``pipelines replay`` on the sample manifest: in this process by default, one log per Dask task
+    with ``--workers``/``--scheduler`` (resumable through OUT/journal/replay); same outputs either way."""
     from pipelines.report.demo import DONE, FAILED, SKIPPED, StageResult
 
     if not (_available("pipelines.replay") and _available("pipelines.cli.replay")):
         return _not_available("replay", "pipelines replay")
     if "friction" not in state or "inertia" not in state:
         return StageResult("replay", SKIPPED, message="needs the friction and inertia calibrations")
-    from calib.results import FrictionCalibration, InertiaCalibration
-    from calib.vehicle import VehicleDataSheet
-    from logtools.cache import DirectoryJournal, code_version
-    from logtools.io import read_toml, sha256_file
-    from pipelines.accuracy import build_report, table2
-    from pipelines.cli.replay import DEFAULT_MANOEUVRES, json_summary, read_manifest, write_outputs
-    from pipelines.estimation.gate import GateConfig
-    from pipelines.fleet import DecodeJob, FleetTask, ReplayJob, replay_one, run_fleet
-    from pipelines.replay import ESTIMATOR_NAMES, LogFailure, ReplayConfig, estimate_rows
-
-    inputs = {"vehicle": samples / "vehicle.toml", "friction": state["friction"], "inertia": state["inertia"],
-              "dbc": samples / "vehicle.dbc", "signal_map": samples / "signal_map.toml"}
-    sheet = VehicleDataSheet.from_dict(read_toml(inputs["vehicle"]), source=str(inputs["vehicle"]))
-    friction = FrictionCalibration.from_dict(read_toml(inputs["friction"]), source=str(inputs["friction"]))
-    inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))
-    gate_path = Path(__import__("pipelines").__file__).resolve().parent / "gate_defaults.toml"
-    config = ReplayConfig(gate=GateConfig.from_dict(read_toml(gate_path), source=str(gate_path)),
-                          torque_lag="calibration", estimators=ESTIMATOR_NAMES)
-    selected = read_manifest(samples / "manifest.csv")
-    selected = selected[selected["manoeuvre"].isin(DEFAULT_MANOEUVRES)]
-    cache_dir = None if args.no_cache else str(output / "cache")
-    shared = ":".join([*(sha256_file(path) for path in (*inputs.values(), gate_path)),
-                       code_version(("logtools", "calib", "pipelines"))])
-    tasks = []
-    for row in selected.to_dict("records"):
-        log = str(row["log"])
-        decode = DecodeJob(str(samples / log), str(inputs["dbc"]), str(inputs["signal_map"]), cache_dir,
-                           vehicle="sample_suv", rate_hz=REPLAY_RATE_HZ)
-        true_mass = float(row["true_mass_kg"]) if pd.notna(row.get("true_mass_kg")) else None
-        tasks.append(FleetTask(log, ReplayJob(log, decode, sheet, friction, inertia, config, figure=True,
-                                              true_mass_kg=true_mass),
-                               fingerprint=f"{sha256_file(samples / log)}:{shared}"))
-    from tqdm import tqdm
-
-    with tqdm(total=len(tasks), desc="replay", unit="log", file=sys.stderr, leave=False) as bar:
-        outcome = run_fleet(replay_one, tasks, workers=args.workers, scheduler=args.scheduler,
-                            journal=DirectoryJournal(output / "journal" / "replay"), progress=lambda _: bar.update())
-    replays = [o.result.replay for o in outcome.outcomes if o.ok]
-    figures = {o.key: o.result.figure_png for o in outcome.outcomes if o.ok and o.result.figure_png}
-    failures = [LogFailure(key, reason) for key, reason in outcome.failures.items()]
-    estimates = estimate_rows(replays, selected, failures)
-    gate_rows = [
-        {"log": r.log, "duration_s": r.gate.duration_s, "gated_s": r.gate.gated_s,
-         "gated_pct": 100.0 * r.gate.gated_s / r.gate.duration_s if r.gate.duration_s else 0.0,
-         "n_windows": r.gate.n_windows, "torque_lag_s": r.torque_lag_s,
-         **{f"{k}_pct": 100.0 * v for k, v in r.gate.condition_fractions().items()}}
-        for r in replays
-    ]
-    result = {"replays": replays, "failures": failures, "estimates": estimates, "table": table2(estimates),
-              "gate": pd.DataFrame(gate_rows), "figures": figures, "config": config}
     target = output / "replay"
-    command = (f"pipelines replay {samples / 'manifest.csv'} --vehicle {inputs['vehicle']} --friction "
-               f"{inputs['friction']} --inertia {inputs['inertia']} -o {target}  (run by pipelines demo, {outcome.where})")
-    write_outputs(target, result, inputs, gate_path, config, command)
-    data = json_summary(result)
+    if args.workers is None and args.scheduler is None:
+        status, data, command = _replay_with_command(samples, state, target)
+    else:
+        status, data, command = _replay_on_fleet(args, samples, state, output, target)
+    if data is None:
+        return StageResult("replay", FAILED, message=f"`pipelines replay ...` exited {status}")
     state["replay"] = target
-    header = {name: f"{path} sha256 {sha256_file(path)[:16]}" for name, path in inputs.items()}
-    section = build_report(result["table"], estimates, result["gate"], config.gate.to_dict(), figures, header, command)
-    section.title = "Replay: mass estimation, Table 2"
-    table = pd.DataFrame(data["table"])
-    console = [f"  {len(replays)} of {len(tasks)} logs replayed ({outcome.where}, "
-               f"{outcome.n_from_journal} from the journal)"]
+    section = replay_section(data, target / "figures", command)
+    table = pd.DataFrame(data.get("table", []))
+    console = []
+    highlights = []
     if not table.empty:
         columns = [c for c in ("estimator", "total_mass_kg", "extra_load_kg", "n_tests", "estimate_avg_kg",
                                "avg_error_pct", "min_abs_error_pct", "max_abs_error_pct") if c in table.columns]
-        console += ["  Table 2 (per estimator and load):", *("    " + line for line in _format_rows(table[columns]))]
-    for failure in failures:
-        console.append(f"  failed: {failure.log}: {failure.reason}")
-    highlights = []
-    if not table.empty:
-        for estimator in ("paper", *sorted(set(table["estimator"]) - {"paper"})):
-            rows_of = table[table["estimator"] == estimator].drop(columns="estimator")
-            if not rows_of.empty:
-                highlights.append((f"Table 2, estimator {estimator!r} (error of the average and single-test errors, %)",
-                                   rows_of))
-                break  # the paper's estimator at the top; the others in the replay section
-    return StageResult("replay", DONE if not failures else FAILED, highlights=highlights,
-                       message=(f"{len(replays)} logs, Table 2 in {target.relative_to(output)}" if not failures else
-                                f"{len(failures)} of {len(tasks)} logs failed (listed in the report)"),
+        console += ["  Table 2 (per estimator and load; errors in %):",
+                    *("    " + line for line in _format_rows(table[columns]))]
+        paper = table[table["estimator"] == "paper"] if "estimator" in table.columns else table
+        if not paper.empty:
+            highlights.append(("Table 2, the paper's estimator (eq. 5 per gated window; errors in %)",
+                               paper[columns].drop(columns="estimator", errors="ignore")))
+    failed = data.get("failed", [])
+    for failure in failed:
+        console.append(f"  failed: {failure['log']}: {failure['reason']}")
+    n_logs = len({row["log"] for row in data.get("tests", [])})
+    return StageResult("replay", DONE if status == 0 else FAILED, highlights=highlights,
+                       message=(f"{n_logs} logs, Table 2 in {target.relative_to(output)}" if status == 0 else
+                                f"{len(failed)} log(s) failed (listed in the report)"),
                        data=data, section=section, console=console)
 
 

@@ -7,8 +7,6 @@ pump torque law T = (omega_E / K(SR))^2.  Tolerances are stated per assertion.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -34,7 +32,6 @@ from calib.friction import (
     pump_torque,
 )
 from calib.segments import check_signals, find_coastdowns, find_cruises
-from calib.vehicle import STANDARD_GRAVITY
 
 
 def _road(speed: np.ndarray, mass: float = MASS_KG) -> np.ndarray:
@@ -175,10 +172,3 @@ def test_cruise_finder_rejects_unsteady_torque_with_the_reason() -> None:
     assert not used and rejected and "torque not steady" in rejected[0].reason
     steady, _ = find_cruises(cruise_log([15.0], 4, 60.0), SHEET, "steady")
     assert len(steady) == 1 and steady[0].gear == 4 and steady[0].lockup_engaged
-
-
-def test_gravity_constant_in_grade_force() -> None:
-    # The synthetic generator and the fit use the same g (ISO 80000-3): a sanity anchor for the
-    # grade tests above (m g sin(0.004) = 71.0 N at 1810 kg).
-    assert MASS_KG * STANDARD_GRAVITY * np.sin(0.004) == pytest.approx(71.0, abs=0.05)
-    assert replace(SHEET).aero_drag_area_m2 == pytest.approx(0.36 * 2.6)

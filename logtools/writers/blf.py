@@ -44,44 +44,62 @@ def _put(rows: np.ndarray, column: int, values: np.ndarray, dtype: str) -> None:
     rows[:, column : column + raw.shape[1]] = raw
 
 
+def _rows(frames: Frames, index: np.ndarray, fd: bool) -> np.ndarray:
+    """The object bytes of the frames ``index`` (all classic or all FD), one row per object."""
+    size, kind = (_FD_SIZE, 100) if fd else (_CLASSIC_SIZE, 1)
+    count = index.size
+    rows = np.zeros((count, size), np.uint8)
+    rows[:, 0:4] = np.frombuffer(b"LOBJ", np.uint8)
+    _put(rows, 4, np.full(count, 32), "<u2")  # header size
+    _put(rows, 6, np.full(count, 1), "<u2")  # header version
+    _put(rows, 8, np.full(count, size), "<u4")
+    _put(rows, 12, np.full(count, kind), "<u4")
+    _put(rows, 16, np.full(count, 2), "<u4")  # timestamps in ns
+    _put(rows, 24, np.round(frames.time_s[index] * 1e9).astype(np.uint64), "<u8")
+    _put(rows, 32, frames.bus[index], "<u2")
+    ids = frames.frame_id[index].astype(np.uint32)
+    ids |= np.where(frames.is_extended[index], np.uint32(0x80000000), np.uint32(0))
+    lengths = frames.length[index]
+    _put(rows, 36, ids, "<u4")
+    if not fd:
+        rows[:, 35] = lengths
+        rows[:, 40:48] = frames.data[index, :8]
+    else:
+        rows[:, 35] = _LENGTH_TO_DLC[lengths]
+        rows[:, 45] = 0x1 | 0x2  # EDL, BRS
+        rows[:, 46] = lengths
+        width = min(frames.data.shape[1], 64)
+        rows[:, 52 : 52 + width] = frames.data[index, :width]
+    return rows
+
+
 def _objects(frames: Frames) -> bytes:
-    n = len(frames)
+    """All objects in frame order: runs of classic and of FD frames laid out a run at a time."""
     fd = frames.is_fd.astype(bool)
-    sizes = np.where(fd, _FD_SIZE, _CLASSIC_SIZE)
-    offsets = np.concatenate([[0], np.cumsum(sizes)])
-    stream = np.zeros(int(offsets[-1]), np.uint8)
-    stamps = np.round(frames.time_s * 1e9).astype(np.uint64)
-    ids = frames.frame_id.astype(np.uint32) | np.where(frames.is_extended, np.uint32(0x80000000), np.uint32(0))
-    for select, size, kind in ((~fd, _CLASSIC_SIZE, 1), (fd, _FD_SIZE, 100)):
-        index = np.flatnonzero(select)
-        if index.size == 0:
-            continue
-        count = index.size
-        rows = np.zeros((count, size), np.uint8)
-        rows[:, 0:4] = np.frombuffer(b"LOBJ", np.uint8)
-        _put(rows, 4, np.full(count, 32), "<u2")  # header size
-        _put(rows, 6, np.full(count, 1), "<u2")  # header version
-        _put(rows, 8, np.full(count, size), "<u4")
-        _put(rows, 12, np.full(count, kind), "<u4")
-        _put(rows, 16, np.full(count, 2), "<u4")  # timestamps in ns
-        _put(rows, 24, stamps[index], "<u8")
-        _put(rows, 32, frames.bus[index], "<u2")
-        lengths = frames.length[index]
-        if kind == 1:
-            rows[:, 35] = lengths
-            _put(rows, 36, ids[index], "<u4")
-            rows[:, 40:48] = frames.data[index, :8]
-        else:
-            rows[:, 35] = _LENGTH_TO_DLC[lengths]
-            _put(rows, 36, ids[index], "<u4")
-            rows[:, 45] = 0x1 | 0x2  # EDL, BRS
-            rows[:, 46] = lengths
-            width = min(frames.data.shape[1], 64)
-            rows[:, 52 : 52 + width] = frames.data[index, :width]
-        positions = offsets[index][:, None] + np.arange(size)
-        stream[positions] = rows
-    del n
-    return stream.tobytes()
+    if len(frames) == 0:
+        return b""
+    # Boundaries of runs of the same kind, so that each run is one 2-D block of rows.
+    change = np.flatnonzero(fd[1:] != fd[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(frames)]])
+    blocks = []
+    if len(starts) <= 1000:
+        for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
+            for chunk in range(start, end, 500_000):  # bounded temporaries on a 10 M frame log
+                blocks.append(_rows(frames, np.arange(chunk, min(chunk + 500_000, end)), bool(fd[start])).tobytes())
+        return b"".join(blocks)
+    # Finely interleaved classic and FD frames: scatter both kinds' rows into each chunk's bytes.
+    for chunk in range(0, len(frames), 100_000):
+        index = np.arange(chunk, min(chunk + 100_000, len(frames)))
+        sizes = np.where(fd[index], _FD_SIZE, _CLASSIC_SIZE)
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        stream = np.zeros(int(offsets[-1]), np.uint8)
+        for kind_fd, size in ((False, _CLASSIC_SIZE), (True, _FD_SIZE)):
+            local = np.flatnonzero(fd[index] == kind_fd)
+            if local.size:
+                stream[offsets[local][:, None] + np.arange(size)] = _rows(frames, index[local], kind_fd)
+        blocks.append(stream.tobytes())
+    return b"".join(blocks)
 
 
 def write_blf(frames: Frames, path: str | Path, compression_level: int = 6) -> Path:

@@ -81,7 +81,7 @@ def fit_engine_out_inertia(
     finite = [value for value in own if np.isfinite(value)]
     if engine_inertia_kg_m2 is None and not finite:
         raise EstimationError("no run lets the engine inertia be fitted (converter open, engine accelerating)")
-    median = float(np.median(finite)) if finite else float(engine_inertia_kg_m2)
+    median = float(np.median(finite)) if finite else float(engine_inertia_kg_m2 or 0.0)
     for (name, df, mass_kg), run_inertia in zip(logs, own, strict=True):
         segments, _ = find_constant_accelerations(df, sheet, name)
         if not segments:

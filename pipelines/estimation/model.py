@@ -52,8 +52,8 @@ def converter_speed_ratio(turbine_speed: np.ndarray, engine_speed: np.ndarray) -
 
 def wheel_traction_force(
     engine_torque: np.ndarray,
-    torque_ratio: np.ndarray,
-    overall_ratio: np.ndarray,
+    torque_ratio: np.ndarray | float,
+    overall_ratio: np.ndarray | float,
     tire_effective_radius_m: float,
 ) -> np.ndarray:
     """Traction force before the rotating parts are accelerated, eq. 1-4 with inertia lumped out [N].

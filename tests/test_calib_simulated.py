@@ -90,8 +90,9 @@ def test_missing_coastdowns_name_the_manoeuvre(campaign: Campaign) -> None:
     cruises = [log for log in campaign.friction_logs if not log.source.startswith("coastdown")]
     from calib.errors import CalibrationError
 
-    with pytest.raises(CalibrationError, match=r"no usable coast-down in 36 log\(s\).*both directions"):
+    with pytest.raises(CalibrationError, match=rf"no usable coast-down in {len(cruises)} log\(s\).*both directions"):
         calibrate_friction(cruises, campaign.sheet)
     # One run pair less keeps working, with A's uncertainty from the remaining pairs.
+    coastdowns = len(campaign.friction_logs) - len(cruises)
     fewer = calibrate_friction(campaign.friction_logs[2:], replace(campaign.sheet))
-    assert fewer.calibration.road_load.n_segments == 4
+    assert fewer.calibration.road_load.n_segments == coastdowns - 2

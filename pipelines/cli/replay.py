@@ -208,8 +208,19 @@ def engine_out_inertia_from_manifest(manifest: pd.DataFrame, base: Path, load, s
     if missing_runs:
         raise ConfigError(f"{source}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
     lag_s = inertia.torque_lag_s if torque_lag in ("calibration", "estimate") else float(torque_lag)
-    logs = [(str(r.log), load(str(r.log)), float(r.true_mass_kg)) for r in runs.itertuples()]
-    return fit_engine_out_inertia(logs, sheet, friction, lag_s, engine_inertia_kg_m2=None)
+    from pipelines.estimation.base import EstimationError
+
+    logs = []
+    for row in runs.itertuples():
+        try:
+            logs.append((str(row.log), load(str(row.log)), float(row.true_mass_kg)))
+        except (LogtoolsError, OSError, ValueError) as exc:  # a bad run is skipped, said once
+            print(f"warning: {row.log}: not used for the engine-out inertia ({exc})", file=sys.stderr)
+    try:
+        return fit_engine_out_inertia(logs, sheet, friction, lag_s, engine_inertia_kg_m2=None) if logs else None
+    except EstimationError as exc:
+        print(f"warning: engine inertia stays lumped in the calibration: {exc}", file=sys.stderr)
+        return None
 
 
 def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, figures: bool = True) -> dict[str, Any]:

@@ -6,6 +6,8 @@ behaviour the issue asks us not to copy) and hand-made damage whose position we 
 
 from __future__ import annotations
 
+import gc
+import warnings
 import zlib
 
 import can
@@ -218,3 +220,17 @@ def test_truncated_mcap(tmp_path):
     assert kept.metadata["truncated"]["frames_read"] == len(kept)
     np.testing.assert_array_equal(kept.frame_id, frames.frame_id[: len(kept)])
     np.testing.assert_array_equal(kept.data, frames.data[: len(kept)])
+
+
+def test_damaged_mf4(tmp_path):
+    path = tmp_path / "junk.mf4"
+    path.write_bytes(b"MDF     4.10    " + bytes(range(256)) * 4)
+    with pytest.raises(LogFormatError, match=r"junk.mf4: asammdf cannot open the file"):
+        read_frames(path)
+    # asammdf's half-built object is freed inside the reader: nothing "ignored" surfaces later.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gc.collect()
+    path.write_bytes(b"not an MDF file at all")
+    with pytest.raises(LogFormatError, match=r"byte 0: expected the MDF signature"):
+        read_frames(path)

@@ -8,11 +8,15 @@ arrays are read whole (no object per frame), concatenated, and merged into one t
 stable sort (merging groups is not a backward jump).  ``CAN_ErrorFrame`` and ``CAN_RemoteFrame``
 groups are counted, not returned.  ``time_s`` is the master time [s] from the header's start
 time, ``start_time`` that header time.  Bus = ``BusChannel`` as stored.  Unfinalised files
-(``UnFinMF``) are read as asammdf reads them.
+(``UnFinMF``, a logger that lost power) are read as far as asammdf recovers them, so
+``allow_truncated`` has nothing more to keep here; a file asammdf cannot open is an error.
 """
 
 from __future__ import annotations
 
+import gc
+import sys
+import traceback
 import warnings
 from pathlib import Path
 
@@ -48,13 +52,29 @@ def read_mf4(
             warnings.simplefilter("ignore")
             mdf = MDF(str(path))
     except Exception as exc:  # asammdf raises many types for a damaged file
-        if not allow_truncated:
-            raise LogFormatError(f"{path}: asammdf cannot open the file: {exc}") from None
-        raise LogFormatError(f"{path}: asammdf cannot open the file, nothing to keep: {exc}") from None
+        text = f"{type(exc).__name__}: {exc}"
+        _release(exc)
+        raise LogFormatError(f"{path}: asammdf cannot open the file ({text}); expected ASAM MDF4") from None
     try:
         return _read(mdf, path, on_backwards, duplicates)
     finally:
         mdf.close()
+
+
+def _release(error: BaseException) -> None:
+    """Free the half-built MDF object a failed open leaves in the traceback, now and quietly.
+
+    asammdf 8's ``MDF4.__del__`` raises AttributeError on such an object; freed later by the
+    garbage collector it surfaces as an "exception ignored" far from its cause.
+    """
+    previous = sys.unraisablehook
+    sys.unraisablehook = lambda _unraisable: None
+    try:
+        traceback.clear_frames(error.__traceback__)
+        error.__traceback__ = None
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
 
 
 def _read(mdf, path: Path, on_backwards: str, duplicates: str) -> Frames:

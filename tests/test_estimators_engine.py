@@ -58,3 +58,14 @@ def test_engine_out_equivalent_mass_matches_the_truth(gear1_runs) -> None:
     # replay takes the drives' median; the runs' own median is still within 15 %
     alone = fit_engine_out_inertia(logs, SHEET, truth_friction(truth), torque_lag_s=0.0)
     assert alone.engine_inertia_kg_m2 == pytest.approx(VEHICLE.engine.inertia_kg_m2, rel=0.15)
+
+
+def test_engine_out_inertia_file_round_trip() -> None:
+    from logtools.errors import ConfigError
+    from pipelines.estimation.engine import EngineOutInertia
+
+    fit = EngineOutInertia(0.21, ((1, 236.0, 9.0, 0.0, 3), (2, 146.0, 5.0, 1.5, 3)))
+    assert EngineOutInertia.from_dict(fit.to_dict()) == fit
+    assert dict(fit.rotating_mass_kg) == {1: 236.0, 2: 146.0}
+    with pytest.raises(ConfigError, match=r"engine_inertia\.toml: not an engine-out inertia file"):
+        EngineOutInertia.from_dict({"gear": []}, source="engine_inertia.toml")

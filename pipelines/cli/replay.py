@@ -51,10 +51,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--estimators", default="paper,rls,rls_observer,kalman", help="comma-separated estimator names")
     parser.add_argument("--manoeuvre", action="append", dest="manoeuvres",
                         help=f"replay only these manoeuvres (repeatable; default: {', '.join(DEFAULT_MANOEUVRES)}; 'all')")
-    parser.add_argument("--engine-inertia", choices=("auto", "lumped"), default="auto",
+    parser.add_argument("--engine-inertia", default="auto", metavar="auto|lumped|FILE",
                         help="auto: eq. 1 explicit (J_E per log, engine-out equivalent mass from the manifest's "
-                             "constant_accel runs at known mass) when the manifest has them; lumped: the "
-                             "inertia calibration's equivalent mass as is")
+                             "constant_accel runs at known mass, else CALDIR/engine_inertia.toml) when available; "
+                             "FILE: an engine_inertia.toml a previous replay wrote; lumped: the inertia "
+                             "calibration's equivalent mass as is")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="resampling rate of read_log [Hz]")
     parser.add_argument("--no-figures", action="store_true", help="skip the per-log figures")
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
@@ -173,10 +174,18 @@ def _do_replay(args: argparse.Namespace) -> int:
             raise value
         return value
 
+    from pipelines.estimation.engine import EngineOutInertia
+
     engine_out = None
     if args.engine_inertia == "auto":
         engine_out = engine_out_inertia_from_manifest(manifest, base, load_once, sheet, friction, inertia, torque_lag,
                                                       source=str(args.manifest))
+        stored = args.calibration / "engine_inertia.toml" if args.calibration else None
+        if engine_out is None and stored is not None and stored.is_file():
+            engine_out = EngineOutInertia.from_dict(read_toml(stored), source=str(stored))
+    elif args.engine_inertia != "lumped":
+        path = Path(args.engine_inertia)
+        engine_out = EngineOutInertia.from_dict(read_toml(path), source=str(path))
     config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators, engine_out_inertia=engine_out)
 
     output = args.output
@@ -281,6 +290,13 @@ def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path],
     atomic_write(output / "estimates.parquet", parquet(estimates))
     atomic_write_text(output / "gate.csv", result["gate"].to_csv(index=False))
     atomic_write_text(output / "table2.csv", table.to_csv(index=False))
+    if config.engine_out_inertia is not None:
+        from logtools.io import write_toml
+
+        write_toml(output / "engine_inertia.toml", config.engine_out_inertia.to_dict(),
+                   header="pipelines replay: eq. 1 explicit. J_E [kg m^2] (runs' median) and the engine-out\n"
+                          "equivalent mass per gear [kg] (eq. 7 with eq. 1 on the constant-acceleration runs);\n"
+                          "reuse with --engine-inertia FILE or by putting it beside friction.toml/inertia.toml.")
     for replay in result["replays"]:
         atomic_write(output / "traces" / f"{log_name(replay.log)}.parquet", parquet(replay.trace))
     for log, png in result["figures"].items():

@@ -40,6 +40,25 @@ class EngineOutInertia:
     engine_inertia_kg_m2: float
     gears: tuple[tuple[int, float, float, float, int], ...]
 
+    def to_dict(self) -> dict:
+        """The TOML layout (``engine_inertia.toml`` that ``pipelines replay`` writes)."""
+        return {
+            "engine_inertia_kg_m2": self.engine_inertia_kg_m2,
+            "gear": [{"gear": g, "equivalent_mass_engine_out_kg": m, "std_kg": sd, "intercept_N": c, "n_windows": n}
+                     for g, m, sd, c, n in self.gears],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "engine inertia") -> EngineOutInertia:
+        from logtools.errors import ConfigError
+
+        try:
+            gears = tuple((int(g["gear"]), float(g["equivalent_mass_engine_out_kg"]), float(g.get("std_kg", "nan")),
+                           float(g.get("intercept_N", 0.0)), int(g.get("n_windows", 0))) for g in data["gear"])
+            return cls(engine_inertia_kg_m2=float(data["engine_inertia_kg_m2"]), gears=gears)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{source}: not an engine-out inertia file ({exc})") from None
+
     @property
     def rotating_mass_kg(self) -> tuple[tuple[int, float], ...]:
         return tuple((gear, mass) for gear, mass, _, _, _ in self.gears)

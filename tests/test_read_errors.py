@@ -170,6 +170,14 @@ def test_wrong_format_for_suffix(tmp_path):
     path.write_bytes(blf[:4096])
     with pytest.raises(LogFormatError, match=r"byte 0: content is Vector BLF, but the suffix '.log' means candump"):
         read_frames(path)
+    path = tmp_path / "really_asc.log"
+    path.write_bytes((PYTHON_CAN_DIR / "logfile.asc").read_bytes())
+    with pytest.raises(LogFormatError, match=r"content is Vector ASC, but the suffix '.log' means candump"):
+        read_frames(path)
+    path = tmp_path / "really_candump.asc"
+    path.write_text("(1436509052.249713) can0 123#DEADBEEF\n")
+    with pytest.raises(LogFormatError, match=r"content is candump, but the suffix '.asc' means Vector ASC"):
+        read_frames(path)
     path = tmp_path / "really_asc.blf"
     path.write_bytes((PYTHON_CAN_DIR / "logfile.asc").read_bytes())
     with pytest.raises(LogFormatError, match=r"expected the Vector BLF signature b'LOGG'"):

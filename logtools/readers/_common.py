@@ -5,6 +5,7 @@ Kept apart from the format modules so that the strictness rules are the same for
 
 from __future__ import annotations
 
+import re
 import warnings
 from pathlib import Path
 
@@ -32,12 +33,22 @@ def sniff(path: Path, head: bytes) -> str | None:
     return None
 
 
+_TEXT_FORMATS = {
+    "Vector ASC": re.compile(rb"\s*(date|base)\s", re.I),
+    "candump": re.compile(rb"\s*\(\d+(\.\d*)?\)\s+\S+\s+[0-9A-Fa-f]{1,8}#"),
+}
+
+
 def read_input(path: Path, expected: str, binary_magic: bytes | None = None) -> bytes:
     """The file's bytes; one-line errors for an empty file or a file of another format."""
     raw = path.read_bytes()
     if not raw[:4096].strip() and not raw.strip():
         raise LogFormatError(f"{path}: empty file; expected a {expected} log")
     found = sniff(path, raw[:8])
+    if found is None:
+        found = next((name for name, pattern in _TEXT_FORMATS.items() if pattern.match(raw[:256])), None)
+        if found == expected:
+            found = None
     if binary_magic is None:
         if found is not None:
             raise LogFormatError(

@@ -20,6 +20,7 @@ def test_reference_asc_matches_python_can(path: Path):
     # python-can numbers channels from 0 (file channel - 1); its timestamps are the file's clock.
     expected = frames_from_messages(python_can_messages(path), bus_offset=1)
     expected.time_s = expected.time_s + (expected.start_time or 0.0)
+    # 1 ns: both parse the same decimal text (µs digits) into float64.
     assert_same_frames(ours, expected, time_tolerance_s=1e-9)
 
 

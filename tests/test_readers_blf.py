@@ -64,6 +64,7 @@ def test_rav4_blf_matches_python_can(rav4_blf):
     path = RAV4_DIR / "rav4_seg40.blf"
     expected = frames_from_messages(python_can_messages(path), bus_offset=1)
     expected.time_s = expected.time_s + expected.start_time - rav4_blf.start_time
+    # 1 µs: python-can adds the epoch start in float64.
     assert_same_frames(rav4_blf, expected, time_tolerance_s=1e-6)
 
 
@@ -89,6 +90,7 @@ def test_python_can_written_blf_with_objects_split_across_containers(tmp_path):
     np.testing.assert_array_equal(ours.data, expected.data)
     # python-can writes channel c as c + 1.
     np.testing.assert_array_equal(ours.bus, expected.bus + 1)
+    # 2 µs: python-can's writer and reader each go through float64 epoch times (0.24 µs steps).
     np.testing.assert_allclose(ours.time_s + ours.start_time, expected.time_s + expected.start_time, atol=2e-6)
 
 
@@ -110,5 +112,6 @@ def test_uncompressed_containers_from_python_can(tmp_path):
     ours = read_frames(path)
     oracle = frames_from_messages(python_can_messages(path), bus_offset=1)
     oracle.time_s = oracle.time_s + oracle.start_time - ours.start_time
+    # 1 µs: python-can adds the epoch start in float64.
     assert_same_frames(ours, oracle, time_tolerance_s=1e-6)
     assert len(ours) == len(expected)

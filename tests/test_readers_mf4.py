@@ -18,6 +18,7 @@ def test_canedge_matches_python_can(path: Path):
     # python-can's MF4Reader keeps BusChannel as stored and merges the groups by time.
     expected = frames_from_messages(python_can_messages(path), bus_offset=0)
     expected.time_s = expected.time_s + expected.start_time - ours.start_time
+    # 1 µs: python-can adds the epoch start in float64 (0.24 µs resolution at 1.7e9 s).
     assert_same_frames(ours, expected, time_tolerance_s=1e-6)
 
 

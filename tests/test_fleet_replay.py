@@ -46,8 +46,6 @@ def campaign(samples_dir, tmp_path_factory):
 
 
 def test_replay_as_a_fleet_equals_the_replay_command(campaign):
-    from pipelines.cli import demo
-
     out_command = campaign["folder"] / "command"
     with contextlib.redirect_stdout(io.StringIO()) as printed:
         status = pipelines_main(["replay", str(campaign["manifest"]), "--vehicle", str(campaign["vehicle"]),
@@ -56,17 +54,23 @@ def test_replay_as_a_fleet_equals_the_replay_command(campaign):
     assert status == 0
     command_json = json.loads(printed.getvalue())
 
-    class Options:  # the demo's options: a local cluster of 2 single-threaded worker processes
-        workers, scheduler, no_cache = 2, None, False
-
     out_fleet = campaign["folder"] / "fleet"
-    status, fleet_json, command = demo._replay_on_fleet(
-        Options(), campaign["samples"], {"friction": campaign["friction"], "inertia": campaign["inertia"]}, out_fleet,
-        out_fleet / "replay")
-    assert status == 0 and "local cluster, 2 workers" in command
+    argv = ["fleet-replay", str(campaign["manifest"]), "--vehicle", str(campaign["vehicle"]),
+            "--friction", str(campaign["friction"]), "--inertia", str(campaign["inertia"]),
+            "-o", str(out_fleet), "--workers", "2", "--json"]
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert pipelines_main(argv) == 0
+    fleet_json = json.loads(printed.getvalue())
+    assert "local cluster, 2 workers" in (out_fleet / "table2.md").read_text()
 
     by_command = pd.read_csv(out_command / "estimates.csv")
-    by_fleet = pd.read_csv(out_fleet / "replay" / "estimates.csv")
+    by_fleet = pd.read_csv(out_fleet / "estimates.csv")
     assert by_command["log"].nunique() == campaign["n_replayed"]
     pd.testing.assert_frame_equal(by_fleet, by_command, check_exact=True)  # bit for bit, not a tolerance
     assert fleet_json["table"] == command_json["table"]
+
+    # the same command again resumes: every log from the journal, serially, the same estimates
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert pipelines_main([*argv[:-3], "--json"]) == 0
+    assert "serial, 4 logs from the journal" in (out_fleet / "table2.md").read_text()
+    pd.testing.assert_frame_equal(pd.read_csv(out_fleet / "estimates.csv"), by_command, check_exact=True)

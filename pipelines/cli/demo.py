@@ -285,51 +285,15 @@ def _replay_with_command(samples: Path, state: dict, target: Path) -> tuple[int,
 
 
 def _replay_on_fleet(args, samples: Path, state: dict, output: Path, target: Path) -> tuple[int, Any, str]:
-    """The same replay as `pipelines replay` (its defaults, its writer), one log per Dask task."""
-    from calib.results import FrictionCalibration, InertiaCalibration
-    from calib.vehicle import VehicleDataSheet
-    from logtools.cache import DirectoryJournal
-    from logtools.io import read_toml
-    from pipelines.cli import replay as replay_command
-    from pipelines.estimation.gate import GateConfig
-    from pipelines.fleet import DecodeJob, decode_log, replay_campaign
-    from pipelines.replay import ESTIMATOR_NAMES, ReplayConfig
+    """The same replay as `pipelines replay` (its defaults, its writer), one log per Dask task
+    (`pipelines fleet-replay`); decoded signals from OUT/cache, finished logs in OUT/replay/journal."""
+    from pipelines.cli.fleet_replay import run_fleet_replay
 
     inputs = {"vehicle": samples / "vehicle.toml", "friction": Path(state["friction"]),
               "inertia": Path(state["inertia"]), "dbc": samples / "vehicle.dbc", "signal_map": samples / "signal_map.toml"}
-    sheet = VehicleDataSheet.from_dict(read_toml(inputs["vehicle"]), source=str(inputs["vehicle"]))
-    friction = FrictionCalibration.from_dict(read_toml(inputs["friction"]), source=str(inputs["friction"]))
-    inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))
-    gate_path = Path(replay_command.__file__).resolve().parents[1] / "gate_defaults.toml"
-    manifest = replay_command.read_manifest(samples / "manifest.csv")
-    cache_dir = None if args.no_cache else str(output / "cache")
-
-    def load(log: str) -> pd.DataFrame:
-        return decode_log(DecodeJob(str(samples / log), str(inputs["dbc"]), str(inputs["signal_map"]), cache_dir,
-                                    vehicle="sample_suv", rate_hz=REPLAY_RATE_HZ))
-
-    settings: dict[str, Any] = {"gate": GateConfig.from_dict(read_toml(gate_path), source=str(gate_path)),
-                                "torque_lag": "calibration", "estimators": ESTIMATOR_NAMES}
-    # the replay command's default "--engine-inertia auto": eq. 1 explicit from the constant-acceleration runs
-    if hasattr(replay_command, "engine_out_inertia_from_manifest") and \
-            "engine_out_inertia" in ReplayConfig.__dataclass_fields__:
-        settings["engine_out_inertia"] = replay_command.engine_out_inertia_from_manifest(
-            manifest, samples, load, sheet, friction, inertia, "calibration", source=str(samples / "manifest.csv"))
-    config = ReplayConfig(**settings)
-    selected = manifest[manifest["manoeuvre"].isin(replay_command.DEFAULT_MANOEUVRES)]
-    from tqdm import tqdm
-
-    with tqdm(total=len(selected), desc="replay", unit="log", file=sys.stderr, leave=False) as bar:
-        result, outcome = replay_campaign(
-            selected, samples, {**inputs, "gate": gate_path}, sheet, friction, inertia, config,
-            cache_dir=cache_dir, vehicle="sample_suv", rate_hz=REPLAY_RATE_HZ, workers=args.workers,
-            scheduler=args.scheduler, journal=DirectoryJournal(output / "journal" / "replay"),
-            progress=lambda _: bar.update())
-    command = (f"pipelines replay {samples / 'manifest.csv'} --vehicle {inputs['vehicle']} --friction "
-               f"{inputs['friction']} --inertia {inputs['inertia']} -o {target}   # run as a fleet: {outcome.where}, "
-               f"{outcome.n_from_journal} logs from the journal")
-    replay_command.write_outputs(target, result, inputs, gate_path, config, command)
-    return (1 if result["failures"] else 0), replay_command.json_summary(result), command
+    return run_fleet_replay(samples / "manifest.csv", inputs, target, rate_hz=REPLAY_RATE_HZ,
+                            cache_dir=None if args.no_cache else output / "cache", vehicle_name="sample_suv",
+                            workers=args.workers, scheduler=args.scheduler)
 
 
 def replay_section(data: dict, figures_dir: Path, command: str):

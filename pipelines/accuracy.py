@@ -4,7 +4,9 @@ Table 2 ("Mass estimation by field test data") has, per extra load: total mass, 
 estimation average, min and max absolute error.  Here, per estimator and extra load:
 ``total_mass_kg`` (mean true mass), ``n_tests``, ``estimate_avg_kg``, ``avg_error_pct`` (error of
 the average), ``min_abs_error_pct``, ``max_abs_error_pct`` (single tests), plus the worst error of
-the running estimate after 10 s of gated driving and the verdict against the targets.
+the running estimate after 10 s of gated driving, the verdict against the targets, and the share
+of tests whose error is within twice their reported total standard deviation (statistical and
+systematic: torque gain, wind, accelerometer bias), a check that the stated uncertainty is honest.
 Pure: DataFrames in, DataFrames / text / PNG bytes / an ``HtmlReport`` out.
 """
 
@@ -21,7 +23,7 @@ from pipelines.report.html import HtmlReport
 
 TABLE2_COLUMNS = [
     "estimator", "total_mass_kg", "extra_load_kg", "n_tests", "estimate_avg_kg", "avg_error_pct",
-    "min_abs_error_pct", "max_abs_error_pct", "early_max_abs_error_pct", "meets_target",
+    "min_abs_error_pct", "max_abs_error_pct", "early_max_abs_error_pct", "meets_target", "within_2std_pct",
 ]
 
 PAPER_TABLE2 = pd.DataFrame(
@@ -69,6 +71,10 @@ def table2(estimates: pd.DataFrame, targets: Targets = Targets()) -> pd.DataFram
         early = group["early_error_pct"].astype(float).abs()
         early_max = float(early.max()) if early.notna().any() else float("nan")
         avg_error = 100.0 * (average - total) / total
+        within = float("nan")
+        if "total_std_kg" in group:
+            spread = group["total_std_kg"].astype(float)
+            within = 100.0 * float(((estimate - true_mass).abs() <= 2.0 * spread).mean())
         meets = (
             abs(avg_error) <= targets.avg_error_pct
             and float(abs_error.max()) <= targets.single_error_pct
@@ -86,6 +92,7 @@ def table2(estimates: pd.DataFrame, targets: Targets = Targets()) -> pd.DataFram
                 "max_abs_error_pct": float(abs_error.max()),
                 "early_max_abs_error_pct": early_max,
                 "meets_target": bool(meets),
+                "within_2std_pct": within,
             }
         )
     return pd.DataFrame(rows, columns=TABLE2_COLUMNS)
@@ -237,8 +244,9 @@ def build_report(
     report.add_heading("Per-test estimates")
     ok = estimates[estimates["status"] == "ok"]
     report.add_table(
-        ok[["log", "estimator", "extra_load_kg", "true_mass_kg", "estimate_kg", "estimate_std_kg", "error_pct",
-            "early_error_pct", "gated_s", "mass_per_torque_gain_kg", "mass_per_headwind_kg_per_mps"]],
+        ok[["log", "estimator", "extra_load_kg", "true_mass_kg", "estimate_kg", "estimate_std_kg", "total_std_kg",
+            "error_pct", "early_error_pct", "gated_s", "mass_per_torque_gain_kg", "mass_per_headwind_kg_per_mps",
+            "mass_per_accelerometer_bias_kg_per_mps2"]],
         caption="Per test", float_format=".2f", index=False,
     )
     if figures:

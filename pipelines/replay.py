@@ -33,6 +33,7 @@ from pipelines.estimation.paper import PaperEstimator
 from pipelines.estimation.rls import RLSEstimator
 
 ESTIMATOR_NAMES = ("paper", "rls", "rls_observer", "kalman")
+BIAS_STEP_MPS2 = 0.01  # accelerometer offset for the bias sensitivity [m/s^2]
 
 
 def make_estimator(name: str) -> MassEstimator:
@@ -61,6 +62,9 @@ class ReplayConfig:
         torque_gain_step: relative torque change for the gain sensitivity [1].
         headwind_step_mps: headwind for the wind sensitivity [m/s].
         early_gated_s: gated time after which the running estimate is reported [s] (the 10 s target).
+        accelerometer_bias_std_mps2, headwind_std_mps: assumed spreads of an accelerometer's bias
+            [m/s^2] and of the wind [m/s] for the systematic part of the uncertainty (neither is
+            observable in one drive); the torque gain's comes from the friction calibration.
         engine_out_inertia: eq. 1 explicit (``estimation.engine``): its J_E and engine-out
             equivalent mass per gear replace the calibration's lumped mass; None: lumped.
     """
@@ -72,6 +76,8 @@ class ReplayConfig:
     torque_gain_step: float = 0.01
     headwind_step_mps: float = 1.0
     early_gated_s: float = 10.0
+    accelerometer_bias_std_mps2: float = 0.03
+    headwind_std_mps: float = 2.0
     engine_out_inertia: EngineOutInertia | None = None
 
 
@@ -85,6 +91,9 @@ class EstimateSummary:
             of gated driving [kg] (NaN if the log has less).
         mass_per_torque_gain_kg: d m / d (torque gain) [kg per unit gain].
         mass_per_headwind_kg_per_mps: d m / d v_wind [kg/(m/s)] for an unmodelled headwind.
+        mass_per_accelerometer_bias_kg_per_mps2: d m / d (accelerometer bias) [kg/(m/s^2)].
+        systematic_std_kg: root sum of squares of the sensitivities times the spreads of the
+            torque gain (calibration), wind and accelerometer bias (``ReplayConfig``) [kg].
     """
 
     estimator: str
@@ -94,6 +103,8 @@ class EstimateSummary:
     early_mass_kg: float
     mass_per_torque_gain_kg: float
     mass_per_headwind_kg_per_mps: float
+    mass_per_accelerometer_bias_kg_per_mps2: float = float("nan")
+    systematic_std_kg: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -192,6 +203,10 @@ def replay_log(
     gain_regression = _regression(
         df, sheet, friction, inertia, replace(options, torque_gain=options.torque_gain * (1 + config.torque_gain_step)), gate
     )
+    bias_regression = regression.assign(
+        regressor_mps2=regression["regressor_mps2"] + BIAS_STEP_MPS2,
+        wheel_regressor_mps2=regression["wheel_regressor_mps2"],
+    )
     wind_regression = _regression(
         df, sheet, friction, inertia, replace(options, headwind_mps=options.headwind_mps + config.headwind_step_mps), gate
     )
@@ -215,6 +230,14 @@ def replay_log(
         estimator = make_estimator(name).fit(regression)
         gain_mass = make_estimator(name).fit(gain_regression).mass_kg_
         wind_mass = make_estimator(name).fit(wind_regression).mass_kg_
+        bias_mass = make_estimator(name).fit(bias_regression).mass_kg_
+        per_gain = (gain_mass - estimator.mass_kg_) / config.torque_gain_step
+        per_wind = (wind_mass - estimator.mass_kg_) / config.headwind_step_mps
+        per_bias = (bias_mass - estimator.mass_kg_) / BIAS_STEP_MPS2
+        gain_std = getattr(friction, "engine_torque_gain_std", float("nan"))
+        gain_std = gain_std / getattr(friction, "engine_torque_gain", 1.0) if np.isfinite(gain_std) else 0.0
+        systematic = float(np.sqrt((per_gain * gain_std) ** 2 + (per_wind * config.headwind_std_mps) ** 2
+                                   + (per_bias * config.accelerometer_bias_std_mps2) ** 2))
         gated = regression["gated"].to_numpy()
         estimates.append(
             EstimateSummary(
@@ -223,8 +246,10 @@ def replay_log(
                 mass_std_kg=estimator.mass_std_kg_,
                 n_samples=estimator.n_samples_,
                 early_mass_kg=early_estimate(estimator.trace_, gated, period, config.early_gated_s),
-                mass_per_torque_gain_kg=(gain_mass - estimator.mass_kg_) / config.torque_gain_step,
-                mass_per_headwind_kg_per_mps=(wind_mass - estimator.mass_kg_) / config.headwind_step_mps,
+                mass_per_torque_gain_kg=per_gain,
+                mass_per_headwind_kg_per_mps=per_wind,
+                mass_per_accelerometer_bias_kg_per_mps2=per_bias,
+                systematic_std_kg=systematic,
             )
         )
         trace[f"mass_{name}_kg"] = estimator.trace_.to_numpy()
@@ -285,6 +310,9 @@ def estimate_rows(
                     "engine_inertia_kg_m2": replay.engine_inertia_kg_m2,
                     "mass_per_torque_gain_kg": estimate.mass_per_torque_gain_kg,
                     "mass_per_headwind_kg_per_mps": estimate.mass_per_headwind_kg_per_mps,
+                    "mass_per_accelerometer_bias_kg_per_mps2": estimate.mass_per_accelerometer_bias_kg_per_mps2,
+                    "systematic_std_kg": estimate.systematic_std_kg,
+                    "total_std_kg": float(np.hypot(estimate.mass_std_kg, estimate.systematic_std_kg)),
                     "status": "ok",
                     "reason": "",
                 }
@@ -308,7 +336,8 @@ def estimate_rows(
 ESTIMATE_COLUMNS = [
     "log", "manoeuvre", "extra_load_kg", "true_mass_kg", "estimator", "estimate_kg", "estimate_std_kg",
     "error_pct", "early_estimate_kg", "early_error_pct", "gated_s", "n_windows", "duration_s",
-    "torque_lag_s", "engine_inertia_kg_m2", "mass_per_torque_gain_kg", "mass_per_headwind_kg_per_mps", "status", "reason",
+    "torque_lag_s", "engine_inertia_kg_m2", "mass_per_torque_gain_kg", "mass_per_headwind_kg_per_mps",
+    "mass_per_accelerometer_bias_kg_per_mps2", "systematic_std_kg", "total_std_kg", "status", "reason",
 ]
 
 

@@ -368,7 +368,8 @@ def json_summary(result: dict[str, Any]) -> dict[str, Any]:
     ok = estimates[estimates["status"] == "ok"]
     tests = [
         {key: _clean(row[key]) for key in ("log", "estimator", "extra_load_kg", "true_mass_kg", "estimate_kg",
-                                           "error_pct", "gated_s", "estimate_std_kg", "early_error_pct")}
+                                           "error_pct", "gated_s", "estimate_std_kg", "total_std_kg",
+                                           "early_error_pct")}
         for row in ok.to_dict("records")
     ]
     table = [{key: _clean(value) for key, value in row.items()} for row in result["table"].to_dict("records")]

@@ -146,3 +146,19 @@ def test_command_rejects_a_bad_manifest_value(tmp_path: Path, capsys) -> None:
     status = main(["replay", str(tmp_path / "manifest.csv"), "--calibration", str(tmp_path), "-o", str(tmp_path / "o")])
     assert status == 2
     assert "manifest.csv:2: extra_load_kg is 'heavy'" in capsys.readouterr().err
+
+
+def test_bias_sensitivity_is_the_least_squares_derivative() -> None:
+    # Reference: for m = sum(x y) / sum(x^2), d m / d b with x -> x + b is
+    # (sum(y) sum(x^2) - 2 sum(x y) sum(x)) / sum(x^2)^2 (analytic, first order; the 0.01 m/s^2
+    # finite step of the replay agrees within 1 %) -- the paper estimator on a one-window launch.
+    vehicle = SyntheticVehicle(mass_kg=1810.0)
+    df = synthetic_launch(vehicle, SENSORS, engine_torque_N_m=150, seed=5)  # one gated window (gear 2)
+    replay = replay_log("x", df, SHEET, vehicle.friction_calibration(), vehicle.inertia_calibration(),
+                        ReplayConfig(estimators=("paper",)))
+    trace = replay.trace[replay.trace["gated"]]
+    assert trace["window"].nunique() == 1
+    x, y = trace["regressor_mps2"].to_numpy(), trace["force_N"].to_numpy()
+    analytic = (y.sum() * (x @ x) - 2 * (x @ y) * x.sum()) / (x @ x) ** 2
+    assert replay.estimate("paper").mass_per_accelerometer_bias_kg_per_mps2 == pytest.approx(analytic, rel=0.01)
+    assert replay.estimate("paper").systematic_std_kg > 0

@@ -66,3 +66,21 @@ def test_table2_matches_the_committed_expectation(replayed_samples) -> None:
     assert ((merged["estimate_avg_kg_measured"] / merged["estimate_avg_kg_expected"] - 1).abs() <= 1e-3).all()
     for column in ("avg_error_pct", "min_abs_error_pct", "max_abs_error_pct"):
         assert ((merged[f"{column}_measured"] - merged[f"{column}_expected"]).abs() <= 0.1).all(), column
+
+
+if __name__ == "__main__":  # regenerate the expectation on purpose: python tests/test_replay_samples.py
+    import subprocess
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as folder:
+        measured, result = samples_table2(root / "data_samples", Path(folder))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root).stdout
+    header = (
+        "# Expected Table 2 of `pipelines replay data_samples/manifest.csv` (defaults: Table 1 gate, torque lag from\n"
+        "# the inertia calibration, eq. 1 explicit) with the calibration `calib friction` + `calib inertia` computed\n"
+        f"# from data_samples/ (see tests/test_replay_samples.py). Generated at commit {commit.strip()} on purpose;\n"
+        "# regenerate only when a change is meant to move the results, and say why in the commit.\n"
+    )
+    EXPECTED.write_text(header + measured.to_csv(index=False, float_format="%.4f"))
+    print(f"wrote {EXPECTED} (replay status {result['status']}, failed {result['failed']})")

@@ -403,3 +403,53 @@ def replay_campaign(selected: Any, base: Any, inputs: dict[str, Any], sheet: Any
                                                          config.early_gated_s)
                             if replays and selected["true_mass_kg"].notna().any() else None)
     return result, outcome
+
+
+# --- a larger simulated campaign for scale tests: several vehicles, loads, seeds -----------------
+
+FLEET_LOADS_KG = (0.0, 150.0, 300.0, 500.0, 700.0)  # the loads of data_samples/ (Table 2 and beyond)
+FLEET_DRIVE_INDEX0 = 1000  # plan indices of the drives start here: RNG streams apart from the calibration runs'
+
+
+def plan_fleet_vehicle(n_drives: int, urban_every: int = 5, urban_duration_s: float = 60.0) -> list[Any]:
+    """The logs of one vehicle of a fleet campaign: the simulator's calibration runs (coast-down
+    pairs, cruise per gear, constant-acceleration runs, as in data_samples/) and ``n_drives`` drives:
+    launches at loads cycling through ``FLEET_LOADS_KG``, every ``urban_every``-th an urban drive."""
+    from pipelines.simulator.campaign import LogPlan, plan_campaign
+
+    plans = [p for p in plan_campaign() if p.kind in ("coastdown", "cruise", "constant_accel")]
+    for drive in range(int(n_drives)):
+        load = FLEET_LOADS_KG[drive % len(FLEET_LOADS_KG)]
+        if urban_every and drive % urban_every == urban_every - 1:
+            plans.append(LogPlan(FLEET_DRIVE_INDEX0 + drive, f"urban_{load:.0f}kg_{drive:04d}", "urban", load,
+                                 ("blf",), {"duration_s": float(urban_duration_s)}))
+        else:
+            plans.append(LogPlan(FLEET_DRIVE_INDEX0 + drive, f"launch_{load:.0f}kg_{drive:04d}", "launch", load,
+                                 ("blf",), {}))
+    return plans
+
+
+def simulate_fleet_log(argument: tuple[Any, int, str]) -> dict[str, Any]:
+    """One fleet task: simulate a planned log with the vehicle's seed, write it (all formats) and its
+    truth sidecar into the vehicle's folder (through logtools' writers); return its manifest row."""
+    from pathlib import Path
+
+    from pipelines.simulator.campaign import generate_log, write_log_files
+
+    plan, seed, vehicle_dir = argument
+    generated = generate_log(plan, seed, dbc=_simulator_dbc())
+    write_log_files(generated, Path(vehicle_dir))
+    return dict(generated.row)
+
+
+def _simulator_dbc() -> Any:
+    global _SIMULATOR_DBC
+    if _SIMULATOR_DBC is None:  # once per worker process
+        from logtools import load_dbc
+        from pipelines.simulator.bus import DBC_PATH
+
+        _SIMULATOR_DBC = load_dbc(DBC_PATH)
+    return _SIMULATOR_DBC
+
+
+_SIMULATOR_DBC: Any = None

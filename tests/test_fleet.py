@@ -170,3 +170,38 @@ def test_campaign_options_are_checked(logs):
     journal = MemoryJournal()
     assert run_fleet(frame_summary, _tasks(logs[:1], str), journal=journal).n_run == 1
     assert run_fleet(frame_summary, _tasks(logs[:1], str), journal=journal).n_from_journal == 1
+
+
+def test_fleet_simulate_writes_the_same_files_serially_and_on_a_cluster(tmp_path, cluster, capsys):
+    """Oracle: the serial run's bytes; and read_log on what was written (the manifest's true mass is
+    the truth sidecar's, a launch starts from rest and speeds up)."""
+    import json as json_module
+
+    from logtools import read_log
+    from pipelines.cli import main as pipelines_main
+
+    def simulate(output, *options):
+        return pipelines_main(["fleet-simulate", "--vehicles", "2", "--drives", "2", "--seed", "5",
+                               "--no-calibration-runs", "-o", str(output), *options])
+
+    assert simulate(tmp_path / "serial") == 0
+    assert simulate(tmp_path / "cluster", "--scheduler", cluster.scheduler_address) == 0
+    capsys.readouterr()
+    serial_files = sorted(p.relative_to(tmp_path / "serial") for p in (tmp_path / "serial").rglob("*")
+                          if p.is_file() and "journal" not in p.parts)
+    assert len([p for p in serial_files if p.suffix == ".blf"]) == 4
+    for relative in serial_files:
+        assert (tmp_path / "cluster" / relative).read_bytes() == (tmp_path / "serial" / relative).read_bytes(), relative
+    fleet = pd.read_csv(tmp_path / "serial" / "fleet.csv")
+    assert list(fleet["seed"]) == [5, 6]
+    vehicle = tmp_path / "serial" / "vehicle_1"
+    manifest = pd.read_csv(vehicle / "manifest.csv")
+    for row in manifest.itertuples():
+        truth = json_module.loads((vehicle / row.truth).read_text())
+        assert truth["true_mass_kg"] == row.true_mass_kg and truth["seed"] == 6
+    signals = read_log(vehicle / manifest["log"].iloc[0], dbc=vehicle / "vehicle.dbc",
+                       signal_map=vehicle / "signal_map.toml")
+    assert signals["vehicle_speed"].iloc[:50].mean() < 1.0 < 5.0 < signals["vehicle_speed"].max()  # from rest [m/s]
+    # the two vehicles are different units: different seeds, different logs
+    assert (vehicle / manifest["log"].iloc[0]).read_bytes() != (
+        tmp_path / "serial" / "vehicle_0" / manifest["log"].iloc[0]).read_bytes()

@@ -14,6 +14,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+# decode and encode are eager: each shares its name with its module, and a lazily resolved name
+# would be shadowed by the module object as soon as anything imported ``logtools.decode``.
+from logtools.decode import decode
+from logtools.encode import encode
 from logtools.errors import (
     ConfigError,
     DbcError,
@@ -28,8 +32,6 @@ from logtools.frames import Frames
 # cheap and each module can be developed and tested on its own.
 _LAZY = {
     "load_dbc": "logtools.dbc",
-    "decode": "logtools.decode",
-    "encode": "logtools.encode",
     "load_signal_map": "logtools.signal_map",
     "SignalMap": "logtools.signal_map",
     "read_log": "logtools.canonical",
@@ -44,6 +46,8 @@ __all__ = [
     "ConfigError",
     "DbcError",
     "Frames",
+    "decode",
+    "encode",
     "LogFormatError",
     "LogtoolsError",
     "MissingSignalError",

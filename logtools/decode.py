@@ -19,8 +19,6 @@ needed (multiplexed or truncated frames), then float64.
 
 from __future__ import annotations
 
-import sys
-import types
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -378,15 +376,3 @@ def decode(
 def decode_report(frames: Frames, dbc: Database, bus: int | Iterable[int] | None = None) -> DecodeReport:
     """The :class:`DecodeReport` of ``decode(frames, dbc, bus)`` (frames counted, none decoded)."""
     return decode(frames, dbc, bus=bus, messages=()).report
-
-
-class _CallableModule(types.ModuleType):
-    """``logtools.decode`` names both this module and its function: once the module is imported,
-    Python binds the package attribute to the module, shadowing the lazily exported function.
-    Calling the module calls the function, so ``logtools.decode(...)`` works either way."""
-
-    def __call__(self, *args, **kwargs):
-        return decode(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule

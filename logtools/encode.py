@@ -10,8 +10,6 @@ by row, which signals the frame carries; the others' bits stay zero.
 
 from __future__ import annotations
 
-import sys
-import types
 from collections.abc import Mapping
 
 import numpy as np
@@ -196,15 +194,3 @@ def encode(
         length=np.concatenate(lengths)[order],
         data=data[order],
     )
-
-
-class _CallableModule(types.ModuleType):
-    """``logtools.encode`` names both this module and its function: once the module is imported,
-    Python binds the package attribute to the module, shadowing the lazily exported function.
-    Calling the module calls the function, so ``logtools.encode(...)`` works either way."""
-
-    def __call__(self, *args, **kwargs):
-        return encode(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule

@@ -5,6 +5,8 @@ Kept apart from the format modules so that the strictness rules are the same for
 
 from __future__ import annotations
 
+import mmap
+import os
 import re
 import warnings
 from pathlib import Path
@@ -39,10 +41,21 @@ _TEXT_FORMATS = {
 }
 
 
-def read_input(path: Path, expected: str, binary_magic: bytes | None = None) -> bytes:
-    """The file's bytes; one-line errors for an empty file or a file of another format."""
-    raw = path.read_bytes()
-    if not raw[:4096].strip() and not raw.strip():
+def read_input(path: Path, expected: str, binary_magic: bytes | None = None) -> bytes | mmap.mmap:
+    """The file's bytes; one-line errors for an empty file or a file of another format.
+
+    Text logs are memory-mapped read-only: the parsers read the page cache in place (no copy of
+    a file of hundreds of MB) and nothing can be written into the input.  Binary logs, compressed
+    and small, are read whole (faster for their many small slices).
+    """
+    raw: bytes | mmap.mmap
+    with open(path, "rb") as stream:
+        size = os.fstat(stream.fileno()).st_size
+        if binary_magic is not None or not size:  # compressed binary logs are small: read them whole
+            raw = stream.read()
+        else:
+            raw = mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
+    if not raw[:4096].strip() and not raw[:].strip():
         raise LogFormatError(f"{path}: empty file; expected a {expected} log")
     found = sniff(path, raw[:8])
     if found is None:
@@ -55,7 +68,7 @@ def read_input(path: Path, expected: str, binary_magic: bytes | None = None) -> 
                 f"{path}: byte 0: content is {found}, but the suffix {path.suffix!r} means {expected}; "
                 f"rename the file to its format's suffix"
             )
-    elif not raw.startswith(binary_magic):
+    elif raw[: len(binary_magic)] != binary_magic:
         what = found or "not recognised"
         raise LogFormatError(
             f"{path}: byte 0: expected the {expected} signature {binary_magic!r}, found {raw[:4]!r} "
@@ -148,7 +161,7 @@ def finish(frames: Frames, path: Path, on_backwards: str, duplicates: str) -> Fr
     return frames
 
 
-def line_text(raw: bytes, line_start: int) -> str:
+def line_text(raw: bytes | mmap.mmap, line_start: int) -> str:
     """The line starting at byte ``line_start``, shortened for an error message."""
     end = raw.find(b"\n", line_start)
     text = raw[line_start : end if end >= 0 else len(raw)].decode("utf-8", "replace").rstrip("\r")

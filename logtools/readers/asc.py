@@ -21,6 +21,7 @@ raises with its line number and the text that was expected.
 from __future__ import annotations
 
 import calendar
+import mmap
 import re
 import warnings
 from pathlib import Path
@@ -52,6 +53,7 @@ _KEYWORDS = ("//", "date", "base", "internal", "no internal", "begin", "end")
 _KEYWORD_BYTES = np.frombuffer("".join(_KEYWORDS).encode(), np.uint8)
 _KEYWORD_OFFSETS = np.cumsum([0] + [len(word) for word in _KEYWORDS]).astype(np.int64)
 
+_POWERS_OF_TEN = 10.0 ** np.arange(19)
 _DLC_TO_LENGTH = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64], np.int64)
 
 _MONTHS = {
@@ -171,7 +173,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
                 fi = fi * 10 + (buf[p] - 48)
                 fd += 1
                 p += 1
-            frac = fi / 10.0**fd
+            frac = fi / _POWERS_OF_TEN[min(fd, 18)]
         if p < e and not _is_space(buf[p]):
             return k, remote, error_frames, other, 11, line, start
         stamp = whole + frac
@@ -304,7 +306,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
     return k, remote, error_frames, other, 0, line, n
 
 
-def _header(raw: bytes) -> tuple[int, bool, float | None, str | None]:
+def _header(raw: bytes | mmap.mmap) -> tuple[int, bool, float | None, str | None]:
     """(number base, relative timestamps, start time [s since epoch] or None, date text)."""
     head = raw[:4096].decode("latin-1")
     base_match = re.search(r"^\s*base\s+(hex|dec)(?:\s+timestamps\s+(absolute|relative))?", head, re.I | re.M)

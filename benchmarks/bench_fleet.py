@@ -6,7 +6,8 @@
 Each task is one log's full replay: decode (``logtools.read_log``, no cache), the Table 1 gate,
 the estimators (``pipelines.replay.replay_log``) and the report figure (Fig. 3 style PNG).  The
 sample logs are repeated ``--copies`` times as distinct tasks so both workers stay busy.  Both sides
-are warmed first (imports, numba caches), and the cluster's start-up is timed apart.  Prints the
+are warmed first (imports, numba caches), the cluster's start-up is timed apart, and the two
+alternate for ``--rounds`` rounds, the fastest round of each counting (the machine is shared).  Prints the
 time per log split into decode / gate / estimate / report, the two throughputs and their ratio, and
 a projection of a 1000-log campaign on N workers.  Without calibration files it calibrates first
 (``calib friction``/``calib inertia`` on the samples, not timed).
@@ -60,23 +61,24 @@ def timed_replay(job) -> dict:
             "estimates": {e.estimator: e.mass_kg for e in replay.estimates}}
 
 
+def cpu_burn(n_iterations: int) -> float:
+    """The control: pure-Python arithmetic, no I/O, no memory traffic; its serial/parallel ratio is
+    what the machine offers at that moment (2.0 on an idle 2-core machine, 1.0 if another job holds a core)."""
+    total = 0.0
+    for i in range(n_iterations):
+        total += i * 0.5
+    return total
+
+
 def _calibrate(samples: Path, workdir: Path) -> tuple[Path, Path]:
     from calib.cli import main as calib_main
 
-    manifest = pd.read_csv(samples / "manifest.csv")
     friction, inertia = workdir / "friction.toml", workdir / "inertia.toml"
-    friction_logs = [str(samples / p) for p, k in zip(manifest["log"], manifest["manoeuvre"], strict=True)
-                     if k in ("coastdown", "cruise")]
-    chosen = manifest[manifest["manoeuvre"] == "constant_accel"]
-    with contextlib.redirect_stdout(io.StringIO()):
-        assert calib_main(["friction", *friction_logs, "--vehicle", str(samples / "vehicle.toml"),
-                           "-o", str(friction)]) == 0
-        argv = ["inertia", *[str(samples / p) for p in chosen["log"]], "--vehicle", str(samples / "vehicle.toml"),
-                "--friction", str(friction), "-o", str(inertia)]
-        masses = pd.to_numeric(chosen["true_mass_kg"], errors="coerce").dropna().unique()
-        if len(masses) == 1:
-            argv += ["--mass", repr(float(masses[0]))]
-        assert calib_main(argv) == 0
+    vehicle = str(samples / "vehicle.toml")
+    with contextlib.redirect_stdout(io.StringIO()):  # with a manifest: its calibration rows, at their masses
+        assert calib_main(["friction", str(samples / "manifest.csv"), "--vehicle", vehicle, "-o", str(friction)]) == 0
+        assert calib_main(["inertia", str(samples / "manifest.csv"), "--vehicle", vehicle, "--friction", str(friction),
+                           "-o", str(inertia)]) == 0
     return friction, inertia
 
 
@@ -85,6 +87,7 @@ def main() -> int:
     parser.add_argument("--samples", type=Path, default=PROJECT_ROOT / "data_samples")
     parser.add_argument("--copies", type=int, default=3, help="repeat the sample logs as distinct tasks")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds; the fastest of each side counts")
     parser.add_argument("--friction", type=Path)
     parser.add_argument("--inertia", type=Path)
     args = parser.parse_args()
@@ -113,21 +116,32 @@ def main() -> int:
              for copy in range(args.copies) for log in replay_logs]
     print(f"{len(tasks)} replays ({len(replay_logs)} logs x {args.copies}) ...", flush=True)
 
-    run_fleet(timed_replay, tasks[:1])  # warm-up: imports, numba caches
-    serial = run_fleet(timed_replay, tasks)
-    assert not serial.failures, serial.failures
-
     cluster_start = time.perf_counter()
     cluster = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                                        dashboard_address=":0", silence_logs=40)
     startup_s = time.perf_counter() - cluster_start
     try:
         address = cluster.scheduler_address
+        run_fleet(timed_replay, tasks[:1])  # warm-up: imports, numba caches
         run_fleet(timed_replay, tasks[: args.workers * 2], scheduler=address)  # warm every worker
-        parallel = run_fleet(timed_replay, tasks, scheduler=address)
+        # alternate the two, keep each one's fastest round: the machine is shared, a round can meet a burst
+        serial_rounds, parallel_rounds, control_ratios = [], [], []
+        control = [FleetTask(str(i), 1_500_000) for i in range(24)]
+        for round_number in range(args.rounds):
+            serial_rounds.append(run_fleet(timed_replay, tasks))
+            parallel_rounds.append(run_fleet(timed_replay, tasks, scheduler=address))
+            control_serial = run_fleet(cpu_burn, control).wall_seconds
+            control_ratios.append(control_serial / run_fleet(cpu_burn, control, scheduler=address).wall_seconds)
+            print(f"  round {round_number + 1}: serial {serial_rounds[-1].wall_seconds:.1f} s, "
+                  f"{args.workers} workers {parallel_rounds[-1].wall_seconds:.1f} s; "
+                  f"control speed-up {control_ratios[-1]:.2f}x", flush=True)
     finally:
         cluster.close()
-    assert not parallel.failures, parallel.failures
+    serial = min(serial_rounds, key=lambda r: r.wall_seconds)
+    parallel = min(parallel_rounds, key=lambda r: r.wall_seconds)
+    assert parallel.failures == serial.failures, "a log failed one way and not the other"
+    if serial.failures:  # part of a real campaign: reported, timed up to the failure, left out of the means
+        print(f"{len(serial.failures)} log(s) without an estimate, e.g. {next(iter(serial.failures.items()))}")
     # timings differ between runs; the estimates must not
     identical = all(serial.results[k]["estimates"] == parallel.results[k]["estimates"] for k in serial.results)
 
@@ -138,7 +152,7 @@ def main() -> int:
     parallel_rate = len(tasks) / parallel.wall_seconds
     speedup = parallel_rate / serial_rate
     print()
-    print("time per log (serial, mean over the tasks):")
+    print("time per log (serial, fastest round, mean over the logs with an estimate):")
     for phase in phases:
         print(f"  {phase[:-2]:<9} {1000 * per_log[phase]:8.1f} ms  ({100 * per_log[phase] / total_per_log:4.1f} %)")
     print(f"  {'total':<9} {1000 * total_per_log:8.1f} ms")
@@ -147,6 +161,7 @@ def main() -> int:
     print(f"local cluster, {args.workers} wk : {parallel_rate:6.2f} logs/s  ({parallel.wall_seconds:.1f} s; "
           f"cluster start-up {startup_s:.1f} s apart)")
     print(f"speed-up            : {speedup:.2f}x  (target >= 1.7x on 2 cores); estimates identical: {identical}")
+    print(f"control (CPU burn)  : {max(control_ratios):.2f}x best round: what the shared machine offered")
     efficiency = speedup / args.workers
     print()
     print(f"projection, 1000 logs (per log {total_per_log:.2f} s, parallel efficiency {efficiency:.2f} "

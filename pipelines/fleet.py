@@ -418,8 +418,10 @@ def plan_fleet_vehicle(n_drives: int, urban_every: int = 5, urban_duration_s: fl
     from pipelines.simulator.campaign import LogPlan, plan_campaign
 
     plans = [p for p in plan_campaign() if p.kind in ("coastdown", "cruise", "constant_accel")]
+    n_loads = len(FLEET_LOADS_KG)
     for drive in range(int(n_drives)):
-        load = FLEET_LOADS_KG[drive % len(FLEET_LOADS_KG)]
+        # the loads cycle, shifted by one every cycle so that the urban drives meet every load too
+        load = FLEET_LOADS_KG[(drive + drive // n_loads) % n_loads]
         if urban_every and drive % urban_every == urban_every - 1:
             plans.append(LogPlan(FLEET_DRIVE_INDEX0 + drive, f"urban_{load:.0f}kg_{drive:04d}", "urban", load,
                                  ("blf",), {"duration_s": float(urban_duration_s)}))

@@ -123,3 +123,22 @@ def test_log_without_torque_names_signal_and_manoeuvre(tmp_path: Path, capsys: p
     err = capsys.readouterr().err
     assert status == 2 and err.startswith("error: ") and err.count("\n") == 1
     assert "missing signal(s) engine_torque" in err and "steady cruises" in err
+
+
+def test_fresh_small_seed2_campaign_written_to_disk_calibrates(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    # Regression: seed 2 once wrote a first frame at -34 us (cruise_g1_20kmh_b in the small plan,
+    # cruise_g2_30kmh_b in the full one), which the BLF file carried as a backward time stamp and
+    # `calib friction` refused.  Reference: the calibration logs through the real writer and reader
+    # calibrate with exit status 0 (accuracy is checked by test_calib_simulated).
+    from pipelines.simulator.campaign import plan_campaign, write_campaign
+
+    stems = [plan.stem for plan in plan_campaign(small=True) if plan.kind in ("coastdown", "cruise", "constant_accel")]
+    write_campaign(tmp_path / "camp", seed=2, small=True, progress=False, only=stems)
+    camp = tmp_path / "camp"
+    common = ["--vehicle", str(camp / "vehicle.toml")]
+    assert main(["friction", str(camp / "manifest.csv"), *common, "-o", str(tmp_path / "friction.toml")]) == 0
+    assert main(["inertia", str(camp / "manifest.csv"), *common, "--friction", str(tmp_path / "friction.toml"),
+                 "-o", str(tmp_path / "inertia.toml")]) == 0
+    capsys.readouterr()
+    assert FrictionCalibration.from_dict(read_toml(tmp_path / "friction.toml")).gears

@@ -201,3 +201,33 @@ def test_committed_data_sheet_dbc_and_signal_map_are_the_code_s(samples_dir, veh
     assert VehicleDataSheet.from_dict(read_toml(samples_dir / "vehicle.toml")) == vehicle.data_sheet()
     assert (samples_dir / "vehicle.dbc").read_bytes() == DBC_PATH.read_bytes()
     assert (samples_dir / "signal_map.toml").read_bytes() == SIGNAL_MAP_PATH.read_bytes()
+
+
+def test_send_times_are_never_negative_nor_backward():
+    # Reference: a logger's time stamps are non-negative and non-decreasing (cycle 10 ms >> 6 x 50 us
+    # jitter).  The former phase uniform(0, cycle) gave a first frame at -34 us for seed 2.
+    from pipelines.simulator.bus import _send_times
+
+    for seed in range(3000):
+        times = _send_times(0.01, 0.05, np.random.default_rng(seed), 5e-5)
+        assert times[0] >= 0.0 and np.all(np.diff(times) > 0.0), seed
+
+
+def test_seed2_cruise_frames_in_logger_order_through_blf(dbc, tmp_path):
+    # The log that broke `calib friction` on a fresh seed-2 campaign (a backward time stamp after its
+    # first frame was written at -34 us).  Reference: the encoded frames' own times, 1 ns (BLF resolution).
+    from logtools import read_frames
+    from pipelines.simulator.campaign import check_logger_order
+
+    plan = next(p for p in plan_campaign() if p.stem == "cruise_g2_30kmh_b")
+    generated = generate_log(plan, 2, dbc=dbc)
+    times = generated.frames.time_s
+    assert times[0] >= 0.0 and np.all(np.diff(times) >= 0.0)
+    path = write_log_files(generated, tmp_path)[0]
+    back = read_frames(path)
+    assert len(back) == len(times)
+    assert np.max(np.abs(back.time_s - times)) < 1e-9
+    with pytest.raises(RuntimeError, match=r"frame 0 at -0\.000034 s is out of logger order"):
+        check_logger_order(np.array([-3.4e-5, 5.24e-4]), "x")
+    with pytest.raises(RuntimeError, match=r"frame 2 at 0\.100000 s"):
+        check_logger_order(np.array([0.0, 0.2, 0.1]), "x")

@@ -68,6 +68,12 @@ class BusParameters:
 
 
 def _send_times(cycle_s: float, end_s: float, rng: np.random.Generator, jitter_s: float) -> np.ndarray:
+    """Send times [s] of a cyclic message: nominal grid from a seeded phase plus clipped jitter.
+
+    The phase starts at 3 jitter sigmas so the first frame is never before t = 0 (a logger's time
+    origin): with ``uniform(0, cycle)`` a first frame could land at -34 us (seed 2), which a BLF
+    writer stores as an unsigned offset and a reader sees as a backward time stamp.
+    """
     phase = rng.uniform(3 * jitter_s, cycle_s)  # the first frame never before t = 0
     nominal = np.arange(phase, end_s, cycle_s)
     jitter = np.clip(rng.normal(0.0, jitter_s, nominal.size), -3 * jitter_s, 3 * jitter_s)

@@ -172,6 +172,7 @@ def generate_log(plan: LogPlan, seed: int, vehicle: TrueVehicle | None = None, d
     _, sensor_seed, bus_rng = _streams(seed, plan.index)
     result = simulate(vehicle, manoeuvre, plan.extra_load_kg, seed=sensor_seed, log_name=log_path(plan))
     frames = encode(build_messages(result, dbc, bus_rng, bus), dbc)
+    check_logger_order(frames.time_s, plan.stem)
     frames.start_time = CAMPAIGN_START_TIME + LOG_SPACING_S * plan.index
     frames.source = ""
     truth = dict(result.truth)
@@ -180,6 +181,17 @@ def generate_log(plan: LogPlan, seed: int, vehicle: TrueVehicle | None = None, d
     row = {"log": log_path(plan), "manoeuvre": plan.kind, "extra_load_kg": plan.extra_load_kg,
            "true_mass_kg": vehicle.mass_kg(plan.extra_load_kg), "truth": f"truth/{plan.stem}.json", "seed": seed}
     return GeneratedLog(plan, result, frames, truth, row)
+
+
+def check_logger_order(time_s: np.ndarray, stem: str) -> None:
+    """A logger stamps frames as they arrive: times [s] from the log start, never negative, never
+    decreasing.  A send time before t = 0 (a jittered first frame) would be a wrapped or backward
+    stamp in the written file, so the campaign refuses it here instead of writing it."""
+    time_s = np.asarray(time_s, dtype=float)
+    if time_s.size and (time_s[0] < 0.0 or np.any(np.diff(time_s) < 0.0)):
+        where = 0 if time_s[0] < 0.0 else int(np.flatnonzero(np.diff(time_s) < 0.0)[0]) + 1
+        raise RuntimeError(f"{stem}: frame {where} at {time_s[where]:.6f} s is out of logger order "
+                           "(negative or earlier than its predecessor)")
 
 
 def manifest_text(rows: Iterable[dict[str, Any]]) -> str:

@@ -7,7 +7,7 @@ Frozen dataclasses with ``to_dict``/``from_dict`` mirroring the TOML files ``cal
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -80,7 +80,7 @@ class GearFriction:
 
     def force(self, speed_mps: np.ndarray | float) -> np.ndarray:
         """Friction loss [N] at speed [m/s]: linear between measured speeds, held beyond them."""
-        return np.interp(speed_mps, self.speed_mps, self.force_N)
+        return np.asarray(np.interp(speed_mps, self.speed_mps, self.force_N))
 
 
 @dataclass(frozen=True)
@@ -236,4 +236,5 @@ def _dataclass_dict(obj: Any) -> dict[str, Any]:
 
 def _known(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
     """Keep the keys ``cls`` has (extra keys in a file, such as comments-as-data, are ignored)."""
-    return {key: value for key, value in data.items() if key in cls.__dataclass_fields__}
+    names = {item.name for item in fields(cls)}
+    return {key: value for key, value in data.items() if key in names}

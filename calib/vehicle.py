@@ -76,11 +76,11 @@ class VehicleDataSheet:
 
     def torque_ratio(self, speed_ratio: np.ndarray | float) -> np.ndarray:
         """R_TC(SR) from the converter's characteristic curve, linear in the table, held at its ends [1]."""
-        return np.interp(speed_ratio, self.converter_speed_ratio, self.converter_torque_ratio)
+        return np.asarray(np.interp(speed_ratio, self.converter_speed_ratio, self.converter_torque_ratio))
 
     def capacity_factor(self, speed_ratio: np.ndarray | float) -> np.ndarray:
         """K(SR) [rad/s / sqrt(N*m)]: the pump absorbs T = (omega_E / K)^2."""
-        return np.interp(speed_ratio, self.converter_speed_ratio, self.converter_capacity_factor)
+        return np.asarray(np.interp(speed_ratio, self.converter_speed_ratio, self.converter_capacity_factor))
 
     @property
     def aero_drag_area_m2(self) -> float:

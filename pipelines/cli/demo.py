@@ -409,7 +409,7 @@ def _stage_esp(args, samples, manifest, output, state):
                                    "brake_energy_J", "cones_hit", "stability_limit_mps") if c in cases.columns]
     if not cases.empty:
         section.add_table(cases[verdict_columns], caption="Verdicts and metrics per case (SI units)", float_format=".4g")
-    entries = gain_table.get("entries") if isinstance(gain_table, dict) else None
+    entries = (gain_table.get("entries") or gain_table.get("entry")) if isinstance(gain_table, dict) else None
     if entries:
         section.add_table(pd.DataFrame(entries), caption="Gain table (reduced)", float_format=".4g")
     pngs = sorted((target / "matrix").glob("*.png"))
@@ -507,7 +507,7 @@ def _do_demo(args: argparse.Namespace) -> int:
     _say()
     for stage in stages:
         _say(f"  {stage.name:<15} {stage.status}")
-    _say(f"Report: {html_path} (open it in a browser; Markdown: {output / 'report.md'}); "
+    _say(f"Report: {html_path}  ({html_path.resolve().as_uri()}; Markdown: {output / 'report.md'}); "
          f"total {time.perf_counter() - started:.0f} s")
     # exit 1 when a stage failed; a stage not part of this build (and what it would feed) is not a failure
     return 1 if any(s.status == FAILED for s in stages) else 0

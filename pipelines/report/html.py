@@ -45,7 +45,9 @@ h1 { border-bottom: 2px solid #444; padding-bottom: .2em; }
 h2 { border-bottom: 1px solid #bbb; padding-bottom: .15em; margin-top: 1.8em; }
 table { border-collapse: collapse; margin: .6em 0 1.2em 0; font-size: 0.92em; }
 caption { caption-side: top; text-align: left; font-weight: 600; padding-bottom: .3em; }
-th, td { border: 1px solid #c8c8c8; padding: .25em .6em; }
+th, td { border: 1px solid #c8c8c8; padding: .25em .6em; vertical-align: top; }
+td.text { min-width: 6em; max-width: 36em; }
+div.table-wrap { overflow-x: auto; max-width: 100%; }
 th { background: #f0f0f0; text-align: left; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
 table.header th { background: #f7f7f7; font-weight: 600; }
@@ -322,11 +324,12 @@ def _html_block(block: Block) -> str:
         caption = f"<caption>{_e(block.caption)}</caption>\n" if block.caption else ""
         head = "".join(f"<th>{_e(c)}</th>" for c in block.columns)
         body = "\n".join(
-            "<tr>" + "".join(f'<td class="num">{_e(v)}</td>' if num else f"<td>{_e(v)}</td>"
+            "<tr>" + "".join(f'<td class="num">{_e(v)}</td>' if num else f'<td class="text">{_e(v)}</td>'
                              for v, num in zip(row, block.numeric, strict=True)) + "</tr>"
             for row in block.rows)
-        return (f'<table class="data" id="table-{block.index}">\n{caption}<thead><tr>{head}</tr></thead>\n'
-                f"<tbody>\n{body}\n</tbody>\n</table>")
+        # a wide table scrolls inside its own box instead of widening the page
+        return (f'<div class="table-wrap"><table class="data" id="table-{block.index}">\n{caption}'
+                f"<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody>\n</table></div>")
     if isinstance(block, Figure):
         data = base64.b64encode(block.png).decode("ascii")
         alt = _e(block.caption or f"figure {block.index}")

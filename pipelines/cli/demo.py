@@ -404,11 +404,15 @@ def _stage_esp(args, samples, manifest, output, state):
     section.add_paragraph("Gain table: reduced (350 kg grid, 12 iterations per mass; the full table is "
                           "`pipelines esp-table` without --reduced). Mass estimates: "
                           + ("the replay's, per load." if "replay" in state else "the true masses (no replay)."))
-    verdict_columns = [c for c in ("maneuver", "load_kg", "esp", "lac", "passed", "reason", "mass_estimate_kg",
-                                   "yaw_rate_rms_error_rad_s", "peak_sideslip_rad", "peak_lateral_deviation_m",
-                                   "brake_energy_J", "cones_hit", "stability_limit_mps") if c in cases.columns]
+    case_columns = [c for c in ("maneuver", "load_kg", "esp", "lac", "passed") if c in cases.columns]
+    metric_columns = [c for c in ("mass_estimate_kg", "yaw_rate_rms_error_rad_s", "peak_sideslip_rad",
+                                  "peak_lateral_deviation_m", "brake_energy_J", "cones_hit", "stability_limit_mps")
+                      if c in cases.columns]
     if not cases.empty:
-        section.add_table(cases[verdict_columns], caption="Verdicts and metrics per case (SI units)", float_format=".4g")
+        section.add_table(cases[[*case_columns, *(["reason"] if "reason" in cases.columns else [])]],
+                          caption="Verdict per case, and why", index=False)
+        section.add_table(cases[case_columns + metric_columns], caption="Metrics per case (SI units)",
+                          float_format=".4g", index=False)
     entries = (gain_table.get("entries") or gain_table.get("entry")) if isinstance(gain_table, dict) else None
     if entries:
         section.add_table(pd.DataFrame(entries), caption="Gain table (reduced)", float_format=".4g")

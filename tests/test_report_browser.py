@@ -201,14 +201,14 @@ def test_screenshot_shows_the_page(report_and_json, tmp_path):
 
 @pytest.fixture(scope="module")
 def demo_output(samples_dir, tmp_path_factory) -> Path:
-    """The real demo on data_samples/, up to the calibrations (their figures are Fig. 2 style)."""
+    """The real demo on data_samples/: calibrations (Fig. 2 style) and replay (Table 2, Fig. 3 per log)."""
     from pipelines.cli import main as pipelines_main
 
     if not (samples_dir / "manifest.csv").is_file():
         pytest.skip("data_samples/ not generated")
     output = tmp_path_factory.mktemp("demo") / "out"
     status = pipelines_main(["demo", "--samples", str(samples_dir), "-o", str(output),
-                             "--stages", "friction,inertia"])
+                             "--stages", "friction,inertia,replay"])
     assert status == 0
     return output
 
@@ -216,12 +216,13 @@ def demo_output(samples_dir, tmp_path_factory) -> Path:
 def test_demo_report_figures_load_and_tables_hold_the_json_numbers(demo_output, tmp_path):
     page = (demo_output / "report.html").read_text(encoding="utf-8")
     probe, reader, stderr = _render_reader(page, tmp_path, "demo")
-    assert len(probe["images"]) >= 2  # the calibration figures
+    stages = {s["name"]: s for s in json.loads((demo_output / "summary.json").read_text())["stages"]}
+    n_replayed = len({row["log"] for row in stages["replay"]["data"]["tests"]})
+    assert len(probe["images"]) >= 2 + n_replayed  # the calibration figures and one Fig. 3 per log
     for image in probe["images"]:
         assert image["complete"] and image["naturalWidth"] > 0, image
     assert probe["errors"] == [] and _console_errors(stderr) == []
 
-    stages = {s["name"]: s for s in json.loads((demo_output / "summary.json").read_text())["stages"]}
     by_caption = {reader.captions.get(table_id, ""): rows for table_id, rows in reader.tables.items()}
     for caption, json_rows, keys in (
         ("Friction loss per gear and speed", stages["calib friction"]["data"]["friction"],
@@ -236,6 +237,17 @@ def test_demo_report_figures_load_and_tables_hold_the_json_numbers(demo_output, 
             for key in keys:
                 # shown with 1 decimal (float_format=".1f"): within half a unit of the last digit
                 assert math.isclose(float(shown[key]), row[key], abs_tol=0.05 + 1e-9), (caption, key, shown[key], row[key])
+    # Table 2 per estimator: every row of the replay's JSON, shown with 2 decimals
+    table_rows = stages["replay"]["data"]["table"]
+    for estimator in {row["estimator"] for row in table_rows}:
+        header, *body = by_caption[f"Table 2, estimator {estimator}"]
+        expected = [row for row in table_rows if row["estimator"] == estimator]
+        assert len(body) == len(expected)
+        for cells, row in zip(body, expected, strict=True):
+            shown = dict(zip(header, cells, strict=True))
+            for key in ("total_mass_kg", "extra_load_kg", "n_tests", "estimate_avg_kg", "avg_error_pct",
+                        "min_abs_error_pct", "max_abs_error_pct"):
+                assert math.isclose(float(shown[key]), row[key], abs_tol=0.005 + 1e-9), (estimator, key, shown[key])
     # the markdown version links every figure it ships
     markdown = (demo_output / "report.md").read_text(encoding="utf-8")
     for image in (demo_output / "figures").iterdir():

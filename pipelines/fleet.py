@@ -26,9 +26,12 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from logtools.errors import LogtoolsError
 
-class FleetError(ValueError):
-    """A campaign cannot start: duplicate log keys, conflicting options, Dask missing."""
+
+class FleetError(LogtoolsError, ValueError):
+    """A campaign cannot start: duplicate log keys, conflicting options, Dask missing (the CLI
+    prints it as one line: it is in the LogtoolsError family)."""
 
 
 @dataclass(frozen=True)

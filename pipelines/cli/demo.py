@@ -471,10 +471,10 @@ def _do_demo(args: argparse.Namespace) -> int:
     stages: list[StageResult] = []
     state: dict[str, Path] = {}
     # a stage left out with --stages leaves its earlier output in place for the later stages
-    for key, stage, path in (("friction", "friction", output / "calibration" / "friction.toml"),
-                             ("inertia", "inertia", output / "calibration" / "inertia.toml"),
-                             ("replay", "replay", output / "replay" / "estimates.csv")):
-        if stage not in args.stages and path.is_file():
+    for key, stage_key, path in (("friction", "friction", output / "calibration" / "friction.toml"),
+                                 ("inertia", "inertia", output / "calibration" / "inertia.toml"),
+                                 ("replay", "replay", output / "replay" / "estimates.csv")):
+        if stage_key not in args.stages and path.is_file():
             state[key] = path if key != "replay" else path.parent
             _say(f"  using the earlier {path.relative_to(output)}")
     runners: list[tuple[str, Callable[[], StageResult]]] = [
@@ -502,6 +502,9 @@ def _do_demo(args: argparse.Namespace) -> int:
     markdown, images = report.to_markdown("figures")
     for name, png in images.items():
         atomic_write_bytes(output / "figures" / name, png)
+    for stale in (output / "figures").glob("figure-*.png"):  # an earlier run's figures that this report lacks
+        if stale.name not in images:
+            stale.unlink()
     atomic_write_text(output / "report.md", markdown)
     summary = {"header": header,
                "stages": [{"name": s.name, "status": s.status, "seconds": round(s.seconds, 3),

@@ -162,13 +162,29 @@ def main() -> int:
           f"cluster start-up {startup_s:.1f} s apart)")
     print(f"speed-up            : {speedup:.2f}x  (target >= 1.7x on 2 cores); estimates identical: {identical}")
     print(f"control (CPU burn)  : {max(control_ratios):.2f}x best round: what the shared machine offered")
+    # the Parquet cache: what a re-run with new calibration pays instead of decoding
+    from logtools.cache import SignalCache
+
+    with tempfile.TemporaryDirectory() as cache_dir:
+        cache = SignalCache(cache_dir)
+        paths = [(samples / log, samples / "vehicle.dbc", samples / "signal_map.toml") for log in replay_logs]
+        start = time.perf_counter()
+        for log, dbc, signal_map in paths:
+            cache.read_log(log, dbc, signal_map)
+        miss_s = (time.perf_counter() - start) / len(paths)
+        start = time.perf_counter()
+        for log, dbc, signal_map in paths:
+            cache.read_log(log, dbc, signal_map)
+        hit_s = (time.perf_counter() - start) / len(paths)
+    print(f"decode per log      : {1000 * per_log['decode_s']:.1f} ms; through the cache: first time "
+          f"{1000 * miss_s:.1f} ms (decode + write Parquet), then {1000 * hit_s:.1f} ms (key hashes + read)")
     efficiency = speedup / args.workers
     print()
     print(f"projection, 1000 logs (per log {total_per_log:.2f} s, parallel efficiency {efficiency:.2f} "
           f"per worker, + {startup_s:.0f} s start-up; assumes a core per worker):")
     for n_workers in (1, 2, 8, 32, 128):
         seconds = startup_s + 1000 * total_per_log / (n_workers * (1.0 if n_workers == 1 else efficiency))
-        print(f"  {n_workers:4d} workers: {seconds / 60:7.1f} min")
+        print(f"  {n_workers:4d} workers: " + (f"{seconds / 60:7.1f} min" if seconds >= 120 else f"{seconds:7.0f} s"))
     return 0
 
 

@@ -414,10 +414,11 @@ FLEET_LOADS_KG = (0.0, 150.0, 300.0, 500.0, 700.0)  # the loads of data_samples/
 FLEET_DRIVE_INDEX0 = 1000  # plan indices of the drives start here: RNG streams apart from the calibration runs'
 
 
-def plan_fleet_vehicle(n_drives: int, urban_every: int = 5, urban_duration_s: float = 60.0) -> list[Any]:
+def plan_fleet_vehicle(n_drives: int, urban_every: int = 5, urban_duration_s: float = 150.0) -> list[Any]:
     """The logs of one vehicle of a fleet campaign: the simulator's calibration runs (coast-down
     pairs, cruise per gear, constant-acceleration runs, as in data_samples/) and ``n_drives`` drives:
-    launches at loads cycling through ``FLEET_LOADS_KG``, every ``urban_every``-th an urban drive."""
+    launches at loads cycling through ``FLEET_LOADS_KG``, every ``urban_every``-th an urban drive of
+    ``urban_duration_s`` [s] (150 s as in data_samples/; a shorter one may never meet the gate)."""
     from pipelines.simulator.campaign import LogPlan, plan_campaign
 
     plans = [p for p in plan_campaign() if p.kind in ("coastdown", "cruise", "constant_accel")]

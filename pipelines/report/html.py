@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from numbers import Integral, Real
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 FloatFormat = str | Callable[[float], str] | None
@@ -296,7 +297,7 @@ def _float_formatter(float_format: FloatFormat) -> Callable[[float], str]:
 def _format_cell(value: Any, float_format: Callable[[float], str]) -> str:
     if value is None:
         return _MISSING
-    if isinstance(value, bool):
+    if isinstance(value, bool | np.bool_):
         return "yes" if value else "no"
     if isinstance(value, Integral):
         return str(int(value))

@@ -185,17 +185,20 @@ class DirectoryJournal:
                 entries[entry["key"]] = entry  # a later line for the same log wins
         return entries
 
-    def completed(self) -> dict[str, tuple[str, Any]]:
+    def completed(self, wanted: dict[str, str] | None = None) -> dict[str, tuple[str, Any]]:
+        """key -> (fingerprint, result) of the logs done; with ``wanted`` (key -> fingerprint) only
+        those, so that a result written by other code (another fingerprint) is never unpickled."""
         done: dict[str, tuple[str, Any]] = {}
         for key, entry in self._entries().items():
-            if entry.get("status") != "done":
+            fingerprint = entry.get("fingerprint", "")
+            if entry.get("status") != "done" or (wanted is not None and wanted.get(key) != fingerprint):
                 continue
             result_path = self.directory / entry["result"]
             try:
                 result = pickle.loads(result_path.read_bytes())
-            except (OSError, pickle.UnpicklingError, EOFError):
-                continue  # result file missing or damaged: run the log again
-            done[key] = (entry.get("fingerprint", ""), result)
+            except Exception:  # missing, damaged, or its classes changed since: run the log again
+                continue
+            done[key] = (fingerprint, result)
         return done
 
     def record(self, task: Any, outcome: Any) -> None:

@@ -89,8 +89,9 @@ class Journal(Protocol):
     """Where completed logs are recorded as they finish (``logtools.cache.DirectoryJournal`` keeps
     it on disk beside the outputs; ``MemoryJournal`` in memory)."""
 
-    def completed(self) -> dict[str, tuple[str, Any]]:
-        """key -> (fingerprint, result) of every log recorded as done."""
+    def completed(self, wanted: dict[str, str] | None = None) -> dict[str, tuple[str, Any]]:
+        """key -> (fingerprint, result) of the logs recorded as done (only those whose key and
+        fingerprint are in ``wanted``, when given: a stale result is never even loaded)."""
         ...
 
     def record(self, task: FleetTask, outcome: LogOutcome) -> None:
@@ -102,9 +103,9 @@ class Journal(Protocol):
 class MemoryJournal:
     entries: dict[str, tuple[str, LogOutcome]] = field(default_factory=dict)
 
-    def completed(self) -> dict[str, tuple[str, Any]]:
+    def completed(self, wanted: dict[str, str] | None = None) -> dict[str, tuple[str, Any]]:
         return {key: (fingerprint, outcome.result) for key, (fingerprint, outcome) in self.entries.items()
-                if outcome.ok}
+                if outcome.ok and (wanted is None or wanted.get(key) == fingerprint)}
 
     def record(self, task: FleetTask, outcome: LogOutcome) -> None:
         self.entries[task.key] = (task.fingerprint, outcome)
@@ -170,7 +171,7 @@ def run_fleet(
         raise FleetError(f"workers must be at least 1, got {workers}")
     start = time.perf_counter()
     outcomes: dict[str, LogOutcome] = {}
-    done_before = journal.completed() if journal is not None else {}
+    done_before = journal.completed({task.key: task.fingerprint for task in task_list}) if journal is not None else {}
     pending: list[FleetTask] = []
     for task in task_list:
         previous = done_before.get(task.key)

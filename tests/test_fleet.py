@@ -161,6 +161,11 @@ def test_an_interrupted_campaign_resumes_without_rerunning_done_logs(logs, seria
     assert rerun.n_run == 1 and rerun.results == serial_results
     assert set(journal.summary()["status"]) == {"done"}
 
+    # a damaged result file is not trusted: that log runs again
+    next((tmp_path / "out" / "results").iterdir()).write_bytes(b"\x80\x05 not a pickle")
+    repaired = run_fleet(counting_summary, changed, journal=journal)
+    assert repaired.n_run == 1 and repaired.results == serial_results
+
 
 def test_campaign_options_are_checked(logs):
     with pytest.raises(FleetError, match=f"repeated: {re.escape(logs[0].name)}"):

@@ -8,6 +8,7 @@ summary), plus a raw-frame function over them whose result depends on float summ
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import sys
@@ -162,7 +163,9 @@ def test_an_interrupted_campaign_resumes_without_rerunning_done_logs(logs, seria
     assert set(journal.summary()["status"]) == {"done"}
 
     # a damaged result file is not trusted: that log runs again
-    next((tmp_path / "out" / "results").iterdir()).write_bytes(b"\x80\x05 not a pickle")
+    entries = [json.loads(line) for line in journal.path.read_text().splitlines()]
+    victim = [e for e in entries if e["key"] == logs[1].name][-1]
+    (tmp_path / "out" / victim["result"]).write_bytes(b"\x80\x05 not a pickle")
     repaired = run_fleet(counting_summary, changed, journal=journal)
     assert repaired.n_run == 1 and repaired.results == serial_results
 

@@ -41,7 +41,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "demo", help="run the whole chain on the shipped samples and write one report",
         description="Decode, calibrate (friction, inertia), replay with Table 2, ESP gain table and the "
-                    "four ESP cases on a sample campaign; writes OUT/report.html and OUT/report.md.")
+                    "four ESP cases on a sample campaign; writes OUT/report.html and OUT/report.md. The gain "
+                    "table is the reduced one (350 kg grid, 12 iterations per mass; `pipelines esp-table` "
+                    "without --reduced builds the full one).")
     parser.add_argument("--samples", type=Path, default=Path("data_samples"),
                         help="campaign folder: manifest.csv, vehicle.toml, vehicle.dbc, signal_map.toml, logs")
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder (the demo's own)")

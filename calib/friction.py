@@ -380,11 +380,15 @@ def converter_torque_ratio(frame: pd.DataFrame, sheet: VehicleDataSheet) -> np.n
 
 
 def wheel_drive_force(frame: pd.DataFrame, sheet: VehicleDataSheet, gear: np.ndarray | int,
-                      torque_lag_s: float = 0.0, torque_gain: float = 1.0) -> np.ndarray:
+                      torque_lag_s: float = 0.0, torque_gain: float = 1.0, engine_inertia_kg_m2: float = 0.0,
+                      derivative_window_s: float = 1.0) -> np.ndarray:
     """T_Eout R_TC i_TM i_FD / r_eff [N] per sample (right-hand side of eq. 6 of the paper).
 
-    ``engine_torque`` (T_Ein) stands for T_Eout: at steady engine speed they are equal (eq. 1);
-    in eq. 7 the engine's own inertia then belongs to the fitted equivalent inertia.
+    With ``engine_inertia_kg_m2`` = 0 the logged ``engine_torque`` (T_Ein) stands for T_Eout: at
+    steady engine speed they are equal (eq. 1); in eq. 7 the engine's own inertia then belongs to
+    the fitted equivalent inertia.  With J_E > 0 [kg m^2], eq. 1 is explicit: T_Eout = T_Ein -
+    J_E domega_E/dt, domega_E/dt from the Savitzky-Golay filter of ``derivative_window_s`` [s]
+    (the one the wheel-speed acceleration uses).
     ``torque_lag_s`` [s]: delay of the torque signal, compensated by reading it that much later.
     ``torque_gain`` [1]: logged / true torque, divided out (see :func:`estimate_torque_gain`).
     """
@@ -392,6 +396,12 @@ def wheel_drive_force(frame: pd.DataFrame, sheet: VehicleDataSheet, gear: np.nda
     if torque_lag_s:
         time = np.asarray(frame.index, dtype=float)
         torque = np.interp(time + torque_lag_s, time, torque, right=np.nan)
+    if engine_inertia_kg_m2:
+        from calib.engine import engine_out_torque
+
+        _, engine_acceleration = smooth_derivative(frame["engine_speed"].to_numpy(dtype=float),
+                                                   sample_interval(frame), derivative_window_s)
+        torque = engine_out_torque(torque, engine_acceleration, engine_inertia_kg_m2)
     gears = np.broadcast_to(np.asarray(gear), torque.shape)
     ratios = np.array([np.nan, *sheet.gear_ratios])
     valid = (gears >= 1) & (gears <= len(sheet.gear_ratios))
@@ -626,6 +636,58 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
     return gears, details
 
 
+@dataclass(frozen=True)
+class AccelerometerOffset:
+    """The accelerometer's offset from run pairs driven both ways (grade cancels).
+
+    Per cruise segment, mean(accelerometer - dv/dt) = g sin(grade) + offset [m/s^2] (dv/dt from
+    the free wheels); a straight road driven both ways flips the grade's sign, so the mean over a
+    run pair is the offset.  Pairs: the two directions of one gear and speed point when the
+    directions are known, else consecutive runs (logs) in the order given, as for the friction.
+
+    Attributes:
+        offset_mps2: mean over the pairs [m/s^2]. std_mps2: its standard error [m/s^2].
+        log_std_mps2: the offset's spread from one log to the next [m/s^2] (sqrt 2 x the pair
+            means' standard deviation: a pair averages two logs' drifts).
+        n_pairs: pairs used. reason: what was done.
+    """
+
+    offset_mps2: float
+    std_mps2: float
+    log_std_mps2: float
+    n_pairs: int
+    reason: str
+
+
+def estimate_accelerometer_offset(measurements: Sequence[CruiseMeasurement],
+                                  speed_tolerance_mps: float = 1.0) -> AccelerometerOffset:
+    """Accelerometer offset [m/s^2] from the cruise run pairs (see :class:`AccelerometerOffset`)."""
+    pair_means: list[float] = []
+    for gear in sorted({m.segment.gear for m in measurements}):
+        in_gear = [m for m in measurements if m.segment.gear == gear and np.isfinite(m.grade_force_N)]
+        if not in_gear:
+            continue
+        for group in _speed_groups(np.array([m.speed_mps for m in in_gear]), speed_tolerance_mps):
+            members = [in_gear[i] for i in sorted(group)]
+            offsets = {id(m): m.grade_force_N / m.mass_kg for m in members}
+            by_direction = {d: [offsets[id(m)] for m in members if m.segment.direction == d] for d in (1, -1)}
+            if by_direction[1] and by_direction[-1]:
+                pair_means.append(0.5 * (np.mean(by_direction[1]) + np.mean(by_direction[-1])))
+                continue
+            sources = list(dict.fromkeys(m.segment.source for m in members))
+            runs_ = [np.mean([offsets[id(m)] for m in members if m.segment.source == src]) for src in sources]
+            pair_means += [0.5 * (runs_[k] + runs_[k + 1]) for k in range(0, len(runs_) - 1, 2)]
+    if not pair_means:
+        return AccelerometerOffset(0.0, float("nan"), float("nan"), 0,
+                                   "accelerometer offset not calibrated: no cruise run pair driven both ways")
+    values = np.array(pair_means)
+    spread = float(np.std(values, ddof=1)) if values.size >= 2 else float("nan")
+    std = spread / np.sqrt(values.size) if values.size >= 2 else float("nan")
+    return AccelerometerOffset(float(values.mean()), std, spread * np.sqrt(2.0), int(values.size),
+                               f"accelerometer offset {values.mean():+.4f} +- {std:.4f} m/s^2 from {values.size} cruise "
+                               "run pair(s) (mean of accelerometer - wheel-speed dv/dt; the grade cancels)")
+
+
 # --------------------------------------------------------------------------- orchestration
 @dataclass(frozen=True)
 class LogInput:
@@ -653,6 +715,7 @@ class FrictionResult:
     rejected: tuple = ()
     notes: tuple[str, ...] = ()
     torque_gain: TorqueGainEstimate | None = None
+    accelerometer_offset: AccelerometerOffset | None = None
 
 
 def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, reference_mass_kg: float | None = None,
@@ -717,11 +780,16 @@ def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, refere
     if gears is not None and (missing := sorted(set(gears) - calibrated)):
         raise CalibrationError(f"no steady cruise found in gear(s) {missing} (found {sorted(calibrated)}); need "
                                f"{MANOEUVRE_HELP['cruise']}")
+    offset = estimate_accelerometer_offset(measurements)
+    notes.append(offset.reason)
     calibration = FrictionCalibration(road_load=road, gears=tuple(gear_frictions), sources=tuple(sources),
                                       engine_torque_gain=applied_gain,
-                                      engine_torque_gain_std=gain.std if gain.applied else float("nan"))
+                                      engine_torque_gain_std=gain.std if gain.applied else float("nan"),
+                                      accelerometer_offset_mps2=offset.offset_mps2,
+                                      accelerometer_offset_std_mps2=offset.std_mps2,
+                                      accelerometer_offset_log_std_mps2=offset.log_std_mps2)
     return FrictionResult(calibration, coast, tuple(intervals), tuple(measurements), tuple(details),
-                          tuple(used), tuple(rejected), tuple(notes), gain)
+                          tuple(used), tuple(rejected), tuple(notes), gain, offset)
 
 
 def friction_json(calibration: FrictionCalibration) -> dict:
@@ -731,6 +799,8 @@ def friction_json(calibration: FrictionCalibration) -> dict:
         "road_load": {"a_N": road.a_N, "b_N_per_mps": road.b_N_per_mps, "c_N_per_mps2": road.c_N_per_mps2,
                       "reference_mass_kg": road.reference_mass_kg, "a_std_N": road.a_std_N,
                       "b_std_N_per_mps": road.b_std_N_per_mps, "c_std_N_per_mps2": road.c_std_N_per_mps2},
+        "accelerometer_offset_mps2": calibration.accelerometer_offset_mps2,
+        "accelerometer_offset_std_mps2": calibration.accelerometer_offset_std_mps2,
         "friction": [{"gear": g.gear, "speed_mps": v, "force_N": f, "std_N": s}
                      for g in calibration.gears for v, f, s in zip(g.speed_mps, g.force_N, g.std_N, strict=True)],
     }

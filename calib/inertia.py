@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -163,6 +164,7 @@ class InertiaWindow:
     sample_acceleration_mps2: np.ndarray = field(default_factory=lambda: np.array([]))
     sample_force_N: np.ndarray = field(default_factory=lambda: np.array([]))
     sample_speed_step_mps: np.ndarray = field(default_factory=lambda: np.array([]))
+    n_references: int = 0
 
 
 def inertia_torque(drive_force_N: np.ndarray, total_resistance_N: np.ndarray, mass_kg: float,
@@ -277,20 +279,22 @@ def steady_stretches(frame: pd.DataFrame, sheet: VehicleDataSheet, criteria: Seg
 
 def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
                    mass_kg: float, torque_lag_s: float = 0.0, grade: GradeReference | None = None,
-                   criteria: SegmentCriteria | None = None) -> InertiaWindow:
+                   criteria: SegmentCriteria | None = None, engine_inertia_kg_m2: float = 0.0) -> InertiaWindow:
     """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window.
 
     a_x is the free-axle wheel-speed derivative.  With a ``grade`` reference from the same log,
     its grade and wind force at each sample's speed is subtracted, updated by the change of
     (accelerometer - dv/dt) from the reference (so the accelerometer's bias cancels) when that
-    change exceeds the accelerometer's noise.
+    change exceeds the accelerometer's noise.  ``engine_inertia_kg_m2`` > 0 [kg m^2] makes eq. 1
+    explicit (T_Eout = T_Ein - J_E domega_E/dt): T_I is then the torque of the parts behind the engine.
     """
     criteria = criteria or SegmentCriteria()
     time = np.asarray(frame.index, dtype=float)
     dt = sample_interval(frame)
     inside = (time >= segment.start_s) & (time <= segment.end_s)
     speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
-    drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s, friction.engine_torque_gain)
+    drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s, friction.engine_torque_gain,
+                              engine_inertia_kg_m2, criteria.derivative_window_s)
     resistance = friction.total_resistance(segment.gear, np.nan_to_num(speed), mass_kg)
     torque = inertia_torque(drive, resistance, mass_kg, acceleration, sheet.tire_effective_radius_m)
     ok = inside & np.isfinite(torque) & np.isfinite(acceleration)
@@ -314,7 +318,7 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
             if abs(change) > 3.0 * noise * np.sqrt(1.0 / ok.sum() + 1.0 / grade.n_samples):
                 force -= mass_kg * change
     return InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])), force, float(np.mean(speed[ok])),
-                         *samples)
+                         *samples, n_references=0 if grade is None else len(grade.speed_mps))
 
 
 # --------------------------------------------------------------------------- regression
@@ -411,6 +415,22 @@ def regress_inertia_anchored(windows: Sequence[InertiaWindow], gear: int) -> Ine
                              float(sum(w.segment.duration_s for w in windows)), False, curvature_effect, "anchored")
 
 
+def regress_inertia_referenced(windows: Sequence[InertiaWindow], gear: int) -> InertiaRegression:
+    """Eq. 7 through the origin over window means, each window's grade and wind force interpolated
+    between steady stretches before and after its ramp (:func:`grade_reference`, linear in speed:
+    exact for the head wind's drag ``C (2 v w + w^2)``).
+
+    Through the origin because the references are measured at a_x = 0 with the same friction
+    calibration (T_I = 0 there by eq. 6); a per-run wind slope fitted freely instead
+    (:func:`regress_inertia_anchored`) also absorbs any drift of T_I along the ramp (the
+    converter's SR creeps up in gear 1) and moved gear 1 by -35 % on simulated runs.
+    """
+    fit = regress_inertia(windows, gear, min_windows=len(windows) + 1)
+    from dataclasses import replace
+
+    return replace(fit, through_origin=False, method="referenced (window means, through the origin)")
+
+
 def regress_inertia(windows: Sequence[InertiaWindow], gear: int, min_windows: int = 3,
                     min_acceleration_spread_mps2: float = 0.2) -> InertiaRegression:
     """Least squares of T_I / r_eff on a_x over the windows of one gear (eq. 7), weighted by duration.
@@ -468,13 +488,15 @@ class InertiaResult:
     windows: tuple[InertiaWindow, ...]
     rejected: tuple = ()
     notes: tuple[str, ...] = ()
+    engine_inertia: Any = None  # calib.engine.EngineInertiaEstimate, or None
+    engine_out_regressions: tuple[InertiaRegression, ...] = ()
 
 
 def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, friction: FrictionCalibration,
                       mass_kg: float | None = None, criteria: SegmentCriteria | None = None,
                       gears: Sequence[int] | None = None, torque_lag_s: float | None = None,
                       correct_grade: bool = True, anchored: bool = True, sources: Sequence[SourceFile] = (),
-                      min_windows: int = 3) -> InertiaResult:
+                      min_windows: int = 3, engine_inertia: bool = True) -> InertiaResult:
     """Lag estimate, constant-acceleration windows and the eq. 7 regression per gear.
 
     Args:
@@ -485,6 +507,9 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         correct_grade: subtract each log's grade force, measured in its steady stretch before the
             ramp (:func:`grade_reference`); otherwise a grade that differs between runs biases m_eq.
         anchored: with grade references, use :func:`regress_inertia_anchored` (wind per run).
+        engine_inertia: also fit J_E of eq. 1 (``calib.engine.fit_engine_inertia``, with the torque
+            signal's lag behind the engine speed) and regress eq. 7 again with T_Eout = T_Ein - J_E
+            domega_E/dt on the same windows: the engine-out equivalent mass per gear.
     """
     criteria = criteria or SegmentCriteria()
     if mass_kg is not None:
@@ -493,9 +518,10 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         LagEstimate(torque_lag_s, float("nan"), 0, np.array([]), np.array([]))
     notes = [f"torque lag {lag.lag_s * 1000:+.0f} ms (peak correlation {lag.correlation:.2f})"]
     calibrated_friction = {g.gear for g in friction.gears}
-    windows: list[InertiaWindow] = []
     rejected: list = []
     stretches: dict = {}
+    # (log, segment, grade reference) of every window, measured once per model below
+    found_windows: list[tuple[LogInput, Segment, GradeReference | None]] = []
     for log in logs:
         found, rejects = find_constant_accelerations(log.frame, sheet, log.source, criteria, gears)
         rejected += rejects
@@ -513,12 +539,53 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                 if reference is None:
                     notes.append(f"{log.source}: no steady stretch in gear {segment.gear} around the window at "
                                  f"{segment.start_s:.1f} s; grade not corrected")
-            windows.append(measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s,
-                                          reference, criteria))
+            found_windows.append((log, segment, reference))
+    windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s, reference, criteria)
+               for log, segment, reference in found_windows]
     wanted = sorted(set(gears) if gears is not None else {w.segment.gear for w in windows})
     if not windows:
         raise CalibrationError(f"no constant-acceleration window in {len(logs)} log(s) "
                                f"({len(rejected)} candidates rejected); need {MANOEUVRE_HELP['constant_accel']}")
+    regressions = _regressions(windows, wanted, anchored, min_windows, notes, "")
+    engine_fit = None
+    engine_regressions: dict[int, InertiaRegression] = {}
+    if engine_inertia:
+        from calib.engine import fit_engine_inertia
+
+        try:
+            engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
+                                            friction.engine_torque_gain)
+        except CalibrationError as exc:
+            notes.append(f"engine inertia not calibrated: {exc}")
+    if engine_fit is not None:
+        notes.append(f"engine inertia J_E {engine_fit.engine_inertia_kg_m2:.4f} +- {engine_fit.std_kg_m2:.4f} kg m^2 "
+                     f"(eq. 1, converter relation, {len(engine_fit.sources)} logs), torque lag behind the engine "
+                     f"speed {engine_fit.engine_torque_lag_s * 1000:+.0f} ms")
+        engine_windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg,
+                                         engine_fit.engine_torque_lag_s, reference, criteria,
+                                         engine_fit.engine_inertia_kg_m2)
+                          for log, segment, reference in found_windows]
+        engine_regressions = {r.gear: r for r in _regressions(engine_windows, wanted, anchored, min_windows, notes,
+                                                               " (engine-out)")}
+    reference_mass = float(np.mean([w.mass_kg for w in windows]))
+    nan = float("nan")
+    entries = []
+    for r in regressions:
+        out = engine_regressions.get(r.gear)
+        entries.append(GearInertia(r.gear, r.equivalent_mass_kg, r.std_kg, r.r_squared, r.n_windows, r.duration_s,
+                                   out.equivalent_mass_kg if out else nan, out.std_kg if out else nan,
+                                   out.r_squared if out else nan))
+    calibration = InertiaCalibration(
+        gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),
+        engine_inertia_kg_m2=engine_fit.engine_inertia_kg_m2 if engine_fit else nan,
+        engine_inertia_std_kg_m2=engine_fit.std_kg_m2 if engine_fit else nan,
+        engine_torque_lag_s=engine_fit.engine_torque_lag_s if engine_fit else 0.0)
+    return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes),
+                         engine_fit, tuple(engine_regressions.values()))
+
+
+def _regressions(windows: Sequence[InertiaWindow], wanted: Sequence[int], anchored: bool, min_windows: int,
+                 notes: list[str], label: str) -> list[InertiaRegression]:
     regressions = []
     missing = []
     for gear in wanted:
@@ -526,34 +593,39 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         if not in_gear:
             missing.append(gear)
             continue
-        if anchored and all(w.sample_force_N.size >= 10 for w in in_gear) and len(in_gear) >= 2:
+        if all(w.n_references >= 1 for w in in_gear):
+            regression = regress_inertia_referenced(in_gear, gear)
+            single = sum(w.n_references == 1 for w in in_gear)
+            if single:
+                notes.append(f"gear {gear}{label}: {single} window(s) with a steady stretch only before the ramp: "
+                             "a head wind's drag change along the ramp is not taken out (2 C w dv)")
+        elif anchored and all(w.sample_force_N.size >= 10 for w in in_gear) and len(in_gear) >= 2:
             regression = regress_inertia_anchored(in_gear, gear)
         else:
             regression = regress_inertia(in_gear, gear, min_windows)
         if regression.through_origin:
-            notes.append(f"gear {gear}: {regression.n_windows} window(s) with a_x spread "
+            notes.append(f"gear {gear}{label}: {regression.n_windows} window(s) with a_x spread "
                          f"{np.ptp(regression.acceleration_mps2):.2f} m/s^2: slope through the origin "
                          f"(constant biases not separated); add runs at other throttle levels")
         if np.isfinite(regression.curvature_t) and abs(regression.curvature_t) > 3 \
                 and regression.curvature_effect > 0.02:
-            notes.append(f"gear {gear}: T_I is not linear in a_x (quadratic term t = {regression.curvature_t:.1f})")
+            notes.append(f"gear {gear}{label}: T_I is not linear in a_x (quadratic term t = {regression.curvature_t:.1f})")
         if regression.equivalent_mass_kg <= 0:
-            raise CalibrationError(f"gear {gear}: equivalent mass {regression.equivalent_mass_kg:.0f} kg <= 0 "
+            raise CalibrationError(f"gear {gear}{label}: equivalent mass {regression.equivalent_mass_kg:.0f} kg <= 0 "
                                    "(expected a positive inertia); check the friction calibration and the mass")
         regressions.append(regression)
     if missing:
         raise CalibrationError(f"no constant-acceleration window in gear(s) {missing}; need "
                                f"{MANOEUVRE_HELP['constant_accel']}")
-    reference_mass = float(np.mean([w.mass_kg for w in windows]))
-    calibration = InertiaCalibration(
-        gears=tuple(GearInertia(r.gear, r.equivalent_mass_kg, r.std_kg, r.r_squared, r.n_windows, r.duration_s)
-                    for r in regressions),
-        reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources))
-    return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes))
+    return regressions
 
 
 def inertia_json(calibration: InertiaCalibration) -> dict:
     """The --json summary: a list of {gear, equivalent_mass_kg, std_kg} plus the lag."""
     return {"torque_lag_s": calibration.torque_lag_s, "reference_mass_kg": calibration.reference_mass_kg,
-            "inertia": [{"gear": g.gear, "equivalent_mass_kg": g.equivalent_mass_kg, "std_kg": g.std_kg}
-                        for g in calibration.gears]}
+            "engine_inertia_kg_m2": calibration.engine_inertia_kg_m2,
+            "engine_inertia_std_kg_m2": calibration.engine_inertia_std_kg_m2,
+            "engine_torque_lag_s": calibration.engine_torque_lag_s,
+            "inertia": [{"gear": g.gear, "equivalent_mass_kg": g.equivalent_mass_kg, "std_kg": g.std_kg,
+                         "equivalent_mass_engine_out_kg": g.equivalent_mass_engine_out_kg,
+                         "std_engine_out_kg": g.std_engine_out_kg} for g in calibration.gears]}

@@ -102,6 +102,12 @@ class FrictionCalibration:
     # converter's capacity factor) and divided out; readers of the logged torque divide by it too.
     engine_torque_gain: float = 1.0
     engine_torque_gain_std: float = float("nan")
+    # Added by calib: the accelerometer's offset [m/s^2] from cruise run pairs driven both ways
+    # (mean of accelerometer - wheel-speed dv/dt; grade cancels), its standard error and its
+    # spread from log to log (temperature drift); readers of the accelerometer subtract the offset.
+    accelerometer_offset_mps2: float = 0.0
+    accelerometer_offset_std_mps2: float = float("nan")
+    accelerometer_offset_log_std_mps2: float = float("nan")
 
     def gear_friction(self, gear: int) -> GearFriction:
         for entry in self.gears:
@@ -123,6 +129,9 @@ class FrictionCalibration:
             "road_load": _dataclass_dict(self.road_load),
             "engine_torque_gain": self.engine_torque_gain,
             "engine_torque_gain_std": self.engine_torque_gain_std,
+            "accelerometer_offset_mps2": self.accelerometer_offset_mps2,
+            "accelerometer_offset_std_mps2": self.accelerometer_offset_std_mps2,
+            "accelerometer_offset_log_std_mps2": self.accelerometer_offset_log_std_mps2,
             "gear": [_dataclass_dict(entry) for entry in self.gears],
             "source": [_dataclass_dict(source) for source in self.sources],
         }
@@ -145,10 +154,13 @@ class FrictionCalibration:
             sources = tuple(SourceFile(**_known(SourceFile, s)) for s in data.get("source", []))
             gain = float(data.get("engine_torque_gain", 1.0))
             gain_std = float(data.get("engine_torque_gain_std", float("nan")))
+            offsets = {key: float(data.get(key, default)) for key, default in (
+                ("accelerometer_offset_mps2", 0.0), ("accelerometer_offset_std_mps2", float("nan")),
+                ("accelerometer_offset_log_std_mps2", float("nan")))}
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{source}: not a friction calibration ({exc})") from None
         return cls(road_load=road_load, gears=gears, sources=sources, engine_torque_gain=gain,
-                   engine_torque_gain_std=gain_std)
+                   engine_torque_gain_std=gain_std, **offsets)
 
 
 @dataclass(frozen=True)
@@ -161,6 +173,10 @@ class GearInertia:
         std_kg: its standard error [kg].
         r_squared: coefficient of determination of the T_I-on-a_x regression [1] (linearity check).
         n_windows: constant-acceleration windows used. duration_s: their total time [s].
+        equivalent_mass_engine_out_kg: the same regression with eq. 1 explicit (T_Eout = T_Ein -
+            J_E domega_E/dt, J_E of ``InertiaCalibration.engine_inertia_kg_m2``): the parts behind
+            the engine reflected to the wheel [kg]; NaN when J_E was not calibrated.
+        std_engine_out_kg: its standard error [kg]. r_squared_engine_out: its R^2 [1].
     """
 
     gear: int
@@ -169,6 +185,10 @@ class GearInertia:
     r_squared: float = float("nan")
     n_windows: int = 0
     duration_s: float = 0.0
+    # Added by calib (eq. 1 explicit); NaN in files written before.
+    equivalent_mass_engine_out_kg: float = float("nan")
+    std_engine_out_kg: float = float("nan")
+    r_squared_engine_out: float = float("nan")
 
     def equivalent_inertia_kg_m2(self, tire_effective_radius_m: float) -> float:
         """J_eq = m_eq r_eff^2 [kg m^2]."""
@@ -183,14 +203,22 @@ class InertiaCalibration:
         gears: per-gear equivalent inertia.
         reference_mass_kg: the known vehicle mass during the runs [kg].
         torque_lag_s: estimated delay of the engine-torque signal relative to acceleration [s]
-            (positive: torque arrives later).
+            (positive: torque arrives later); with T_Ein standing for T_Eout (the lumped model) it
+            is an effective lag that includes the converter's response.
         sources: input logs.
+        engine_inertia_kg_m2: J_E of eq. 1 [kg m^2] from the converter relation
+            (``calib.engine``); NaN when not calibrated. engine_inertia_std_kg_m2: its std.
+        engine_torque_lag_s: delay of the torque signal behind the engine speed found with J_E [s];
+            the torque lag to use with eq. 1 explicit (T_Eout, equivalent_mass_engine_out_kg).
     """
 
     gears: tuple[GearInertia, ...]
     reference_mass_kg: float
     torque_lag_s: float = 0.0
     sources: tuple[SourceFile, ...] = field(default_factory=tuple)
+    engine_inertia_kg_m2: float = float("nan")
+    engine_inertia_std_kg_m2: float = float("nan")
+    engine_torque_lag_s: float = 0.0
 
     def gear_inertia(self, gear: int) -> GearInertia:
         for entry in self.gears:
@@ -203,10 +231,23 @@ class InertiaCalibration:
         """J_eq / r_eff^2 in ``gear`` [kg]."""
         return self.gear_inertia(gear).equivalent_mass_kg
 
+    def equivalent_mass_engine_out(self, gear: int) -> float:
+        """Engine-out equivalent mass in ``gear`` [kg] (eq. 7 with eq. 1 explicit); NaN if not calibrated."""
+        return self.gear_inertia(gear).equivalent_mass_engine_out_kg
+
+    @property
+    def has_engine_inertia(self) -> bool:
+        """J_E and every gear's engine-out equivalent mass are calibrated (eq. 1 can be explicit)."""
+        return bool(np.isfinite(self.engine_inertia_kg_m2)) and all(
+            np.isfinite(g.equivalent_mass_engine_out_kg) for g in self.gears)
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "reference_mass_kg": self.reference_mass_kg,
             "torque_lag_s": self.torque_lag_s,
+            "engine_inertia_kg_m2": self.engine_inertia_kg_m2,
+            "engine_inertia_std_kg_m2": self.engine_inertia_std_kg_m2,
+            "engine_torque_lag_s": self.engine_torque_lag_s,
             "gear": [_dataclass_dict(entry) for entry in self.gears],
             "source": [_dataclass_dict(source) for source in self.sources],
         }
@@ -221,6 +262,9 @@ class InertiaCalibration:
                 reference_mass_kg=float(data["reference_mass_kg"]),
                 torque_lag_s=float(data.get("torque_lag_s", 0.0)),
                 sources=sources,
+                engine_inertia_kg_m2=float(data.get("engine_inertia_kg_m2", float("nan"))),
+                engine_inertia_std_kg_m2=float(data.get("engine_inertia_std_kg_m2", float("nan"))),
+                engine_torque_lag_s=float(data.get("engine_torque_lag_s", 0.0)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{source}: not an inertia calibration ({exc})") from None

@@ -110,6 +110,9 @@ class SegmentCriteria:
         accel_max_engine_accel_std_rad_s2: standard deviation of the engine's angular acceleration
             allowed in a window (or 20 % of its mean) [rad/s^2]: while the converter slip settles
             after a throttle step, the engine's own inertia takes torque that is not J_eq a_x.
+            2 rad/s^2 (was 8): in gears 2-3 the steady engine acceleration is only 5-30 rad/s^2,
+            so 8 let the converter's settling (SR creeping 0.74 -> 0.85 over 2 s) into the windows;
+            the filtered engine-speed derivative's noise is about 0.1 rad/s^2.
     """
 
     derivative_window_s: float = 1.0
@@ -130,7 +133,7 @@ class SegmentCriteria:
     accel_min_duration_s: float = 1.5
     accel_trim_s: float = 0.5
     accel_min_speed_mps: float = 2.0
-    accel_max_engine_accel_std_rad_s2: float = 8.0
+    accel_max_engine_accel_std_rad_s2: float = 2.0
 
 
 @dataclass(frozen=True)

@@ -24,11 +24,10 @@ from calib.results import FrictionCalibration, InertiaCalibration
 from calib.vehicle import VehicleDataSheet
 from logtools.errors import MissingSignalError
 from pipelines.estimation.base import EstimationError, MassEstimator
-from pipelines.estimation.engine import EngineOutInertia
 from pipelines.estimation.gate import GateConfig, GateResult, evaluate_gate
 from pipelines.estimation.kalman import KalmanEstimator
 from pipelines.estimation.lag import estimate_torque_lag
-from pipelines.estimation.model import REQUIRED_SIGNALS, ModelOptions, build_regression, engine_inertia_fit
+from pipelines.estimation.model import REQUIRED_SIGNALS, ModelOptions, build_regression
 from pipelines.estimation.paper import PaperEstimator
 from pipelines.estimation.rls import RLSEstimator
 
@@ -62,11 +61,16 @@ class ReplayConfig:
         torque_gain_step: relative torque change for the gain sensitivity [1].
         headwind_step_mps: headwind for the wind sensitivity [m/s].
         early_gated_s: gated time after which the running estimate is reported [s] (the 10 s target).
-        accelerometer_bias_std_mps2, headwind_std_mps: assumed spreads of an accelerometer's bias
-            [m/s^2] and of the wind [m/s] for the systematic part of the uncertainty (neither is
-            observable in one drive); the torque gain's comes from the friction calibration.
-        engine_out_inertia: eq. 1 explicit (``estimation.engine``): its J_E and engine-out
-            equivalent mass per gear replace the calibration's lumped mass; None: lumped.
+        accelerometer_bias_std_mps2: the accelerometer's bias left after the friction calibration's
+            offset is subtracted [m/s^2], for the systematic part of the uncertainty; None: from the
+            calibration, sqrt(offset std^2 + log-to-log spread^2) (0.03 if it has none).
+        headwind_std_mps: assumed spread of the wind [m/s] (not observable in one drive); the
+            torque gain's comes from the friction calibration.
+        engine_inertia: ``"calibration"``: eq. 1 explicit when the inertia calibration has J_E
+            and the engine-out equivalent masses (``calib inertia``): T_Eout = T_Ein - J_E
+            domega_E/dt with the engine-out mass per gear and, for ``torque_lag="calibration"``,
+            the torque's lag behind the engine speed found with J_E; ``"lumped"`` (or a
+            calibration without J_E): the lumped equivalent mass and lag of eq. 7 as they are.
     """
 
     gate: GateConfig = field(default_factory=GateConfig)
@@ -76,9 +80,9 @@ class ReplayConfig:
     torque_gain_step: float = 0.01
     headwind_step_mps: float = 1.0
     early_gated_s: float = 10.0
-    accelerometer_bias_std_mps2: float = 0.03
+    accelerometer_bias_std_mps2: float | None = None
     headwind_std_mps: float = 2.0
-    engine_out_inertia: EngineOutInertia | None = None
+    engine_inertia: str = "calibration"
 
 
 @dataclass(frozen=True)
@@ -182,21 +186,23 @@ def replay_log(
         fractions = ", ".join(f"{k} {100 * v:.0f} %" for k, v in gate.condition_fractions().items())
         raise EstimationError(f"never passes the gate (share of samples meeting each condition: {fractions})")
 
+    if config.engine_inertia not in ("calibration", "lumped"):
+        raise ValueError(f"engine_inertia must be 'calibration' or 'lumped', got {config.engine_inertia!r}")
+    explicit = config.engine_inertia == "calibration" and inertia.has_engine_inertia
+    options = config.model
+    engine_inertia = float("nan")
+    if explicit:
+        # eq. 1 explicit with the calibration's J_E and engine-out equivalent masses (calib inertia)
+        engine_inertia = inertia.engine_inertia_kg_m2
+        options = replace(options, engine_inertia_kg_m2=engine_inertia,
+                          rotating_mass_kg=tuple((g.gear, g.equivalent_mass_engine_out_kg) for g in inertia.gears))
     if config.torque_lag == "calibration":
-        lag_s = inertia.torque_lag_s
+        lag_s = inertia.engine_torque_lag_s if explicit else inertia.torque_lag_s
     elif config.torque_lag == "estimate":
-        lag_s, _, _ = estimate_torque_lag(df, sheet, friction, inertia, gate.passed, config.model)
+        lag_s, _, _ = estimate_torque_lag(df, sheet, friction, inertia, gate.passed, options)
     else:
         lag_s = float(config.torque_lag)
-    options = replace(config.model, torque_lag_s=lag_s)
-    # this log's own J_E (eq. 1, converter relation); the runs' median if the log cannot give it
-    engine_inertia, _, _ = engine_inertia_fit(df, sheet, getattr(friction, "engine_torque_gain", 1.0))
-    if config.engine_out_inertia is not None:
-        if not np.isfinite(engine_inertia):
-            engine_inertia = config.engine_out_inertia.engine_inertia_kg_m2
-        options = replace(options, engine_inertia_kg_m2=engine_inertia,
-                          rotating_mass_kg=config.engine_out_inertia.rotating_mass_kg,
-                          inertia_intercept_N=config.engine_out_inertia.intercept_N)
+    options = replace(options, torque_lag_s=lag_s)
     regression = _regression(df, sheet, friction, inertia, options, gate)
     if not regression["gated"].any():
         raise EstimationError("no gated sample has the calibrated gear's friction and inertia")
@@ -225,6 +231,9 @@ def replay_log(
     for condition, mask in gate.conditions.items():
         trace[f"gate_{condition}"] = mask
 
+    bias_std = config.accelerometer_bias_std_mps2
+    if bias_std is None:
+        bias_std = accelerometer_bias_std(friction)
     estimates = []
     for name in config.estimators:
         estimator = make_estimator(name).fit(regression)
@@ -237,7 +246,7 @@ def replay_log(
         gain_std = getattr(friction, "engine_torque_gain_std", float("nan"))
         gain_std = gain_std / getattr(friction, "engine_torque_gain", 1.0) if np.isfinite(gain_std) else 0.0
         systematic = float(np.sqrt((per_gain * gain_std) ** 2 + (per_wind * config.headwind_std_mps) ** 2
-                                   + (per_bias * config.accelerometer_bias_std_mps2) ** 2))
+                                   + (per_bias * bias_std) ** 2))
         gated = regression["gated"].to_numpy()
         estimates.append(
             EstimateSummary(
@@ -260,6 +269,16 @@ def replay_log(
             trace[f"grade_{name}_rad"] = estimator.grade_rad_.to_numpy()
     return LogReplay(log=log, gate=gate, torque_lag_s=lag_s, estimates=tuple(estimates), trace=trace,
                      engine_inertia_kg_m2=engine_inertia)
+
+
+def accelerometer_bias_std(friction: FrictionCalibration, fallback_mps2: float = 0.03) -> float:
+    """One drive's accelerometer bias left after subtracting the calibrated offset [m/s^2]: the
+    offset's standard error and its log-to-log spread in quadrature; ``fallback_mps2`` without them."""
+    parts = [getattr(friction, "accelerometer_offset_std_mps2", float("nan")),
+             getattr(friction, "accelerometer_offset_log_std_mps2", float("nan"))]
+    if not all(np.isfinite(parts)):
+        return fallback_mps2
+    return float(np.hypot(*parts))
 
 
 @dataclass(frozen=True)

@@ -65,12 +65,21 @@ def report(name: str, sheet, friction_logs, inertia_logs, truth) -> None:
         print(f"friction gear {gear.gear}: " + "; ".join(cells))
     print(f"friction: worst error / tolerance max(5 %, 10 N) = {worst:.2f} (<= 1 meets the target)")
     inertia = calibrate_inertia(inertia_logs, sheet, result.calibration)
-    cells = []
-    for gear in inertia.calibration.gears:
-        expected = truth["inertia"][str(gear.gear)]["equivalent_mass_kg"]
-        cells.append(f"gear {gear.gear} {gear.equivalent_mass_kg:6.1f} ± {gear.std_kg:4.1f} kg vs {expected:6.1f} "
-                     f"({100 * (gear.equivalent_mass_kg / expected - 1):+5.1f} %)")
-    print("equivalent mass: " + "; ".join(cells) + f"; torque lag {inertia.calibration.torque_lag_s * 1000:+.0f} ms")
+    calibration = inertia.calibration
+    for label, field, std_field in (("lumped (T_Ein)", "equivalent_mass_kg", "std_kg"),
+                                    ("engine-out (eq. 1)", "equivalent_mass_engine_out_kg", "std_engine_out_kg")):
+        cells = []
+        for gear in calibration.gears:
+            expected = truth["inertia"][str(gear.gear)].get(field, float("nan"))
+            value = getattr(gear, field)
+            cells.append(f"gear {gear.gear} {value:6.1f} ± {getattr(gear, std_field):4.1f} kg vs {expected:6.1f} "
+                         f"({100 * (value / expected - 1):+5.1f} %)")
+        print(f"equivalent mass {label}: " + "; ".join(cells))
+    true_inertia = truth["inertia"]["1"].get("engine_inertia_kg_m2", 0.21)
+    print(f"engine inertia J_E {calibration.engine_inertia_kg_m2:.4f} ± {calibration.engine_inertia_std_kg_m2:.4f} "
+          f"kg m^2 vs {true_inertia} ({100 * (calibration.engine_inertia_kg_m2 / true_inertia - 1):+.1f} %), torque "
+          f"behind engine speed {calibration.engine_torque_lag_s * 1000:+.1f} ms; lumped torque lag "
+          f"{calibration.torque_lag_s * 1000:+.0f} ms")
 
 
 def main() -> int:

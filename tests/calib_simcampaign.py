@@ -31,11 +31,10 @@ class Campaign:
 
 def simulate_campaign(seed: int, small: bool = False, vehicle: Any = None, sensors: Any = None) -> Campaign:
     """The calibration part of ``plan_campaign(small)`` for ``seed``; ``sensors`` replaces the sensor model."""
-    from pipelines.simulator.campaign import _streams, build_manoeuvre, plan_campaign
+    from pipelines.simulator.campaign import _streams, build_manoeuvre, campaign_vehicle, plan_campaign
     from pipelines.simulator.simulation import simulate
-    from pipelines.simulator.vehicle import default_vehicle
 
-    vehicle = vehicle or default_vehicle()
+    vehicle = vehicle or campaign_vehicle(seed)
     if sensors is not None:
         vehicle = vehicle.with_changes(sensors=sensors)
     friction_logs: list[LogInput] = []

@@ -55,6 +55,10 @@ def test_friction_file_json_and_accuracy(friction_run: tuple[Path, dict], truth:
         entry = truth["friction"][str(row["gear"])]
         expected = float(np.interp(row["speed_mps"], entry["speed_mps"], entry["force_N"]))
         assert abs(row["force_N"] - expected) <= max(10.0, 0.05 * abs(expected)), row
+    # the accelerometer offset against the car's offset in the truth sidecar, 0.005 m/s^2 (test_calib_simulated)
+    assert calibration.accelerometer_offset_mps2 == pytest.approx(truth["sensor"]["accelerometer_offset_mps2"],
+                                                                  abs=0.005)
+    assert summary["accelerometer_offset_mps2"] == pytest.approx(calibration.accelerometer_offset_mps2)
     assert sorted(p.name for p in (out / "plots").iterdir()) == ["coastdown_fit.png", "fig2_resistances.png"]
     assert (out / "plots" / "fig2_resistances.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -69,10 +73,18 @@ def test_inertia_cli(friction_run: tuple[Path, dict], truth: dict, samples_dir: 
     summary = json.loads(capsys.readouterr().out)
     calibration = InertiaCalibration.from_dict(read_toml(out / "inertia.toml"))
     assert [row["gear"] for row in summary["inertia"]] == [1, 2, 3]
-    # Target 5 %; the measured spread reaches 8 % (README), so 9 % here; gear 1: see README.
-    for gear in (2, 3):
-        expected = truth["inertia"][str(gear)]["equivalent_mass_kg"]
-        assert calibration.equivalent_mass(gear) == pytest.approx(expected, rel=0.09)
+    # Target of issue 4: 5 % of the truth sidecar per gear for the lumped equivalent mass (measured
+    # on the samples -3..+1 %); the engine-out one (eq. 1 explicit) has reached +7 % in gear 3 on the
+    # samples (README "Calibration"), so it is held at 8 % here.
+    for gear in (1, 2, 3):
+        expected = truth["inertia"][str(gear)]
+        assert calibration.equivalent_mass(gear) == pytest.approx(expected["equivalent_mass_kg"], rel=0.05)
+        assert calibration.equivalent_mass_engine_out(gear) == pytest.approx(
+            expected["equivalent_mass_engine_out_kg"], rel=0.08)
+    # J_E against the hidden 0.21 kg m^2 (the truth sidecar's engine_inertia_kg_m2), 2 %
+    assert calibration.engine_inertia_kg_m2 == pytest.approx(truth["inertia"]["1"]["engine_inertia_kg_m2"], rel=0.02)
+    assert summary["engine_inertia_kg_m2"] == pytest.approx(calibration.engine_inertia_kg_m2)
+    assert "engine_inertia_kg_m2 = J_E kg m^2" in (out / "inertia.toml").read_text()
 
 
 def test_existing_output_needs_force(friction_run: tuple[Path, dict], samples_dir: Path,
@@ -127,9 +139,9 @@ def test_log_without_torque_names_signal_and_manoeuvre(tmp_path: Path, capsys: p
 
 def test_fresh_small_seed2_campaign_written_to_disk_calibrates(tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
-    # Regression: seed 2 once wrote a first frame at -34 us (cruise_g1_20kmh_b in the small plan,
-    # cruise_g2_30kmh_b in the full one), which the BLF file carried as a backward time stamp and
-    # `calib friction` refused.  Reference: the calibration logs through the real writer and reader
+    # Regression: seed 2 once wrote a first frame at -34 us (cruise_g1_20kmh_b of the small plan of
+    # the time, cruise_g2_30kmh_b of the full one), which the BLF file carried as a backward time
+    # stamp and `calib friction` refused.  Reference: the calibration logs through the real writer and reader
     # calibrate with exit status 0 (accuracy is checked by test_calib_simulated).
     from pipelines.simulator.campaign import plan_campaign, write_campaign
 

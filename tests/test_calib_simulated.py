@@ -56,21 +56,43 @@ def test_torque_gain_found_from_the_converter(campaign: Campaign, friction: Fric
                                                                     abs=0.005)
 
 
-def test_equivalent_mass_gears_2_and_3(campaign: Campaign, friction: FrictionResult) -> None:
-    # Target of issue 4 is 5 %; measured on seeds 1, 2, 7, 11-13 the error spreads to about 8 %
-    # (README "Calibration" section), so this test holds 9 %: it fails if the method degrades.
-    result = calibrate_inertia(campaign.inertia_logs, campaign.sheet, friction.calibration)
-    for gear in (2, 3):
-        truth = campaign.truth["inertia"][str(gear)]["equivalent_mass_kg"]
-        assert result.calibration.equivalent_mass(gear) == pytest.approx(truth, rel=0.09), gear
+@pytest.fixture(scope="module")
+def inertia(campaign: Campaign, friction: FrictionResult):
+    return calibrate_inertia(campaign.inertia_logs, campaign.sheet, friction.calibration)
 
 
-@pytest.mark.xfail(reason="gear 1 truth is a regression over windows that include the converter's spin-up "
-                          "transient; the steady windows give a larger equivalent mass (README)", strict=False)
-def test_equivalent_mass_gear_1(campaign: Campaign, friction: FrictionResult) -> None:
-    result = calibrate_inertia(campaign.inertia_logs, campaign.sheet, friction.calibration)
-    truth = campaign.truth["inertia"]["1"]["equivalent_mass_kg"]
-    assert result.calibration.equivalent_mass(1) == pytest.approx(truth, rel=0.05)
+def test_equivalent_mass_per_gear_within_5_percent_of_truth(campaign: Campaign, inertia) -> None:
+    # Target of issue 4: equivalent mass per gear within 5 % of the truth sidecar (its steady-ramp
+    # definition, pipelines/simulator/truth.py).  Seed 2 measured: lumped -3.4/-4.2/-2.0 %, engine-out
+    # +2.6/+0.1/+3.6 % (README "Calibration" has seeds 7, 11-13, where engine-out gear 1/3 reach +12 %).
+    for gear in (1, 2, 3):
+        truth = campaign.truth["inertia"][str(gear)]
+        calibrated = inertia.calibration.gear_inertia(gear)
+        assert calibrated.equivalent_mass_kg == pytest.approx(truth["equivalent_mass_kg"], rel=0.05), gear
+        assert calibrated.equivalent_mass_engine_out_kg == pytest.approx(truth["equivalent_mass_engine_out_kg"],
+                                                                         rel=0.05), gear
+
+
+def test_engine_inertia_and_its_lag(campaign: Campaign, inertia) -> None:
+    # Reference: the hidden J_E (TrueVehicle.engine.inertia_kg_m2, 0.21 kg m^2) within 2 %, and the
+    # torque's delay behind the engine speed (sensor delays 30 - 15 ms) within 5 ms.
+    calibration = inertia.calibration
+    assert calibration.engine_inertia_kg_m2 == pytest.approx(campaign.vehicle.engine.inertia_kg_m2, rel=0.02)
+    delays = dict(campaign.vehicle.sensors.delay_s)
+    assert calibration.engine_torque_lag_s == pytest.approx(delays["engine_torque"] - delays["engine_speed"], abs=0.005)
+    assert calibration.has_engine_inertia
+
+
+def test_accelerometer_offset_from_cruise_pairs(campaign: Campaign, friction: FrictionResult) -> None:
+    # Reference: the car's accelerometer offset in the truth sidecar (per seed, the same in every log);
+    # tolerance 0.005 m/s^2 (0.5 mg): the per-log drift (std 0.01 m/s^2) averages over ~18 pairs to
+    # ~0.002, and the calibration's own std must cover the error within 3 std.
+    true_offset = campaign.truth["sensor"]["accelerometer_offset_mps2"]
+    calibration = friction.calibration
+    assert abs(true_offset) > 0.0
+    assert calibration.accelerometer_offset_mps2 == pytest.approx(true_offset, abs=0.005)
+    assert abs(calibration.accelerometer_offset_mps2 - true_offset) < 3 * calibration.accelerometer_offset_std_mps2
+    assert 0.002 < calibration.accelerometer_offset_log_std_mps2 < 0.03  # the simulated drift is 0.01
 
 
 def test_torque_gain_error_shows_as_the_predicted_bias(campaign: Campaign, friction: FrictionResult) -> None:

@@ -120,7 +120,7 @@ def _leaves(data, prefix: str = "") -> dict:
     return {prefix: data}
 
 
-@pytest.mark.parametrize("stem", ["cruise_g3_45kmh_a", "launch_300kg_2"])
+@pytest.mark.parametrize("stem", ["cruise_g3_55kmh_a", "launch_300kg_2"])
 def test_committed_samples_regenerate_identically(samples_dir, dbc, vehicle, tmp_path, stem):
     """Two committed logs (candump; BLF + MCAP) regenerate byte for byte from seed 1, their truth
     sidecars to 1e-9 (a libm or SIMD path on another CPU may move the last digit of a float)."""
@@ -128,7 +128,7 @@ def test_committed_samples_regenerate_identically(samples_dir, dbc, vehicle, tmp
     row = next(r for r in manifest if Path(r["log"]).stem == stem)
     seed = int(row["seed"])
     plan = next(p for p in plan_campaign() if p.stem == stem)
-    generated = generate_log(plan, seed, vehicle, dbc)
+    generated = generate_log(plan, seed, dbc=dbc)  # the seed's car (its accelerometer offset)
     written = write_log_files(generated, tmp_path)
     for path in written:
         committed = samples_dir / path.relative_to(tmp_path)
@@ -214,12 +214,13 @@ def test_send_times_are_never_negative_nor_backward():
 
 
 def test_seed2_cruise_frames_in_logger_order_through_blf(dbc, tmp_path):
-    # The log that broke `calib friction` on a fresh seed-2 campaign (a backward time stamp after its
-    # first frame was written at -34 us).  Reference: the encoded frames' own times, 1 ns (BLF resolution).
+    # A seed-2 log through the BLF writer and reader (the plan's cruise_g2_30kmh_b once wrote its first
+    # frame at -34 us, a backward stamp once read; that plan entry is now cruise_g2_35kmh_b).
+    # Reference: the encoded frames' own times, 1 ns (BLF resolution).
     from logtools import read_frames
     from pipelines.simulator.campaign import check_logger_order
 
-    plan = next(p for p in plan_campaign() if p.stem == "cruise_g2_30kmh_b")
+    plan = next(p for p in plan_campaign() if p.stem == "cruise_g2_35kmh_b")
     generated = generate_log(plan, 2, dbc=dbc)
     times = generated.frames.time_s
     assert times[0] >= 0.0 and np.all(np.diff(times) >= 0.0)

@@ -85,7 +85,9 @@ def _do_friction(args: argparse.Namespace) -> int:
         "calib friction: road load (SAE J2263 coast-down) and powertrain friction loss per gear (eq. 6)",
         ["force N", "speed m/s", "mass kg", "a_N N", "b_N_per_mps N/(m/s)", "c_N_per_mps2 N/(m/s)^2",
          "std = standard error", "A and B scale with mass / reference_mass_kg, C does not",
-         "engine_torque_gain = logged / true torque, already divided out"],
+         "engine_torque_gain = logged / true torque, already divided out",
+         "accelerometer_offset_mps2 m/s^2 = accelerometer offset (cruise run pairs), to subtract; "
+         "_std = its standard error, _log_std = its spread from log to log"],
         sources,
         [f"coast-down: {len(coast)} segments, {sum(s.duration_s for s in coast):.1f} s",
          f"cruise: {len(cruise)} segments, {sum(s.duration_s for s in cruise):.1f} s",

@@ -59,7 +59,11 @@ def _do_inertia(args: argparse.Namespace) -> int:
     data["friction_source"] = str(args.friction)
     header = _common.header(
         "calib inertia: equivalent powertrain inertia per gear (eq. 7), as a mass at the wheels",
-        ["equivalent_mass_kg = J_eq / r_eff^2 kg", "std_kg = standard error kg", "torque_lag_s s",
+        ["equivalent_mass_kg = J_eq / r_eff^2 kg (engine inertia lumped in, T_Ein)",
+         "equivalent_mass_engine_out_kg kg: eq. 7 with eq. 1 explicit, T_Eout = T_Ein - J_E domega_E/dt",
+         "engine_inertia_kg_m2 = J_E kg m^2 (converter relation)",
+         "engine_torque_lag_s s = torque signal behind engine speed (use with T_Eout)",
+         "std_kg = standard error kg", "torque_lag_s s (lumped model: effective, includes the converter)",
          "reference_mass_kg kg", "r_squared of T_I / r_eff on a_x", "inertia_force_N = T_I / r_eff N",
          "acceleration m/s^2", f"engine torque divided by the friction calibration's gain "
                                f"{friction.engine_torque_gain:.4f}"],
@@ -78,10 +82,13 @@ def _do_inertia(args: argparse.Namespace) -> int:
         _common.print_json(inertia_json(calibration))
     else:
         print(f"torque lag: {calibration.torque_lag_s * 1000:+.0f} ms; reference mass {calibration.reference_mass_kg:.0f} kg")
-        print("gear  equivalent mass [kg]  std [kg]  R^2     windows")
+        print(f"engine inertia J_E (eq. 1): {calibration.engine_inertia_kg_m2:.4f} +- "
+              f"{calibration.engine_inertia_std_kg_m2:.4f} kg m^2; torque behind engine speed "
+              f"{calibration.engine_torque_lag_s * 1000:+.0f} ms")
+        print("gear  equivalent mass [kg]  std [kg]  R^2     windows  engine-out [kg]  std [kg]")
         for gear in calibration.gears:
             print(f"{gear.gear:4d}  {gear.equivalent_mass_kg:20.1f}  {gear.std_kg:8.1f}  {gear.r_squared:.4f}  "
-                  f"{gear.n_windows:7d}")
+                  f"{gear.n_windows:7d}  {gear.equivalent_mass_engine_out_kg:15.1f}  {gear.std_engine_out_kg:8.1f}")
         for rejected in result.rejected:
             print(f"rejected {rejected.kind} {rejected.source} {rejected.start_s:.1f}-{rejected.end_s:.1f} s: "
                   f"{rejected.reason}")

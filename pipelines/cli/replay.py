@@ -51,11 +51,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--estimators", default="paper,rls,rls_observer,kalman", help="comma-separated estimator names")
     parser.add_argument("--manoeuvre", action="append", dest="manoeuvres",
                         help=f"replay only these manoeuvres (repeatable; default: {', '.join(DEFAULT_MANOEUVRES)}; 'all')")
-    parser.add_argument("--engine-inertia", default="auto", metavar="auto|lumped|FILE",
-                        help="auto: eq. 1 explicit (J_E per log, engine-out equivalent mass from the manifest's "
-                             "constant_accel runs at known mass, else CALDIR/engine_inertia.toml) when available; "
-                             "FILE: an engine_inertia.toml a previous replay wrote; lumped: the inertia "
-                             "calibration's equivalent mass as is")
+    parser.add_argument("--engine-inertia", default="calibration", choices=("calibration", "lumped"),
+                        help="calibration: eq. 1 explicit with inertia.toml's J_E and engine-out equivalent masses "
+                             "(calib inertia; lumped if the file has none); lumped: the equivalent mass of eq. 7 "
+                             "with the engine's inertia in it")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="resampling rate of read_log [Hz]")
     parser.add_argument("--no-figures", action="store_true", help="skip the per-log figures")
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
@@ -174,19 +173,7 @@ def _do_replay(args: argparse.Namespace) -> int:
             raise value
         return value
 
-    from pipelines.estimation.engine import EngineOutInertia
-
-    engine_out = None
-    if args.engine_inertia == "auto":
-        engine_out = engine_out_inertia_from_manifest(manifest, base, load_once, sheet, friction, inertia, torque_lag,
-                                                      source=str(args.manifest))
-        stored = args.calibration / "engine_inertia.toml" if args.calibration else None
-        if engine_out is None and stored is not None and stored.is_file():
-            engine_out = EngineOutInertia.from_dict(read_toml(stored), source=str(stored))
-    elif args.engine_inertia != "lumped":
-        path = Path(args.engine_inertia)
-        engine_out = EngineOutInertia.from_dict(read_toml(path), source=str(path))
-    config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators, engine_out_inertia=engine_out)
+    config = ReplayConfig(gate=gate, torque_lag=torque_lag, estimators=estimators, engine_inertia=args.engine_inertia)
 
     output = args.output
     all_inputs = (args.manifest, *inputs.values(), *(base / log for log in selected["log"]))
@@ -200,36 +187,6 @@ def _do_replay(args: argparse.Namespace) -> int:
     else:
         _print_summary(result, output)
     return 1 if result["failures"] else 0
-
-
-def engine_out_inertia_from_manifest(manifest: pd.DataFrame, base: Path, load, sheet, friction, inertia,
-                                     torque_lag: str | float = "calibration", source: str = "manifest"):
-    """Eq. 1 explicit (``estimation.engine``): the engine-out equivalent mass from the manifest's
-    ``constant_accel`` rows with a known mass; None when there are none (then the replay keeps the
-    calibration's lumped equivalent mass).  ``load(log)`` returns a log's canonical signals; pass
-    the result as ``ReplayConfig(engine_out_inertia=...)``."""
-    from pipelines.estimation.engine import fit_engine_out_inertia
-
-    runs = manifest[(manifest["manoeuvre"] == "constant_accel") & manifest["true_mass_kg"].notna()]
-    if runs.empty:
-        return None
-    missing_runs = [log for log in runs["log"] if not (Path(base) / log).is_file()]
-    if missing_runs:
-        raise ConfigError(f"{source}: {len(missing_runs)} log(s) not found: {', '.join(missing_runs)}")
-    lag_s = inertia.torque_lag_s if torque_lag in ("calibration", "estimate") else float(torque_lag)
-    from pipelines.estimation.base import EstimationError
-
-    logs = []
-    for row in runs.itertuples():
-        try:
-            logs.append((str(row.log), load(str(row.log)), float(row.true_mass_kg)))
-        except (LogtoolsError, OSError, ValueError) as exc:  # a bad run is skipped, said once
-            print(f"warning: {row.log}: not used for the engine-out inertia ({exc})", file=sys.stderr)
-    try:
-        return fit_engine_out_inertia(logs, sheet, friction, lag_s, engine_inertia_kg_m2=None) if logs else None
-    except EstimationError as exc:
-        print(f"warning: engine inertia stays lumped in the calibration: {exc}", file=sys.stderr)
-        return None
 
 
 def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, figures: bool = True) -> dict[str, Any]:
@@ -266,7 +223,7 @@ def run_replay(selected: pd.DataFrame, load, sheet, friction, inertia, config, f
          **{f"{k}_pct": 100.0 * v for k, v in r.gate.condition_fractions().items()}}
         for r in replays
     ]
-    return {"replays": replays, "failures": failures, "estimates": estimates, "table": table,
+    return {"replays": replays, "failures": failures, "estimates": estimates, "table": table, "inertia": inertia,
             "gate": pd.DataFrame(gate_rows), "figures": pngs, "config": config, "pooled": pooled}
 
 
@@ -290,13 +247,6 @@ def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path],
     atomic_write(output / "estimates.parquet", parquet(estimates))
     atomic_write_text(output / "gate.csv", result["gate"].to_csv(index=False))
     atomic_write_text(output / "table2.csv", table.to_csv(index=False))
-    if config.engine_out_inertia is not None:
-        from logtools.io import write_toml
-
-        write_toml(output / "engine_inertia.toml", config.engine_out_inertia.to_dict(),
-                   header="pipelines replay: eq. 1 explicit. J_E [kg m^2] (runs' median) and the engine-out\n"
-                          "equivalent mass per gear [kg] (eq. 7 with eq. 1 on the constant-acceleration runs);\n"
-                          "reuse with --engine-inertia FILE or by putting it beside friction.toml/inertia.toml.")
     for replay in result["replays"]:
         atomic_write(output / "traces" / f"{log_name(replay.log)}.parquet", parquet(replay.trace))
     for log, png in result["figures"].items():
@@ -305,10 +255,18 @@ def write_outputs(output: Path, result: dict[str, Any], inputs: dict[str, Path],
     header = {name: f"{path} sha256 {sha256_file(path)[:16]}" for name, path in inputs.items()}
     header["gate"] = str(gate_path)
     header["torque lag"] = str(config.torque_lag)
-    eo = config.engine_out_inertia
-    header["engine inertia"] = ("lumped in the inertia calibration" if eo is None else
-                                f"eq. 1 explicit: J_E fitted per log (runs' median {eo.engine_inertia_kg_m2:.3f} kg m^2), "
-                                "engine-out m_eq " + ", ".join(f"g{g} {m:.0f} kg" for g, m, *_ in eo.gears))
+    inertia = result.get("inertia")
+    if inertia is None and "inertia" in inputs:  # a caller (the fleet replay) that did not pass it
+        from calib.results import InertiaCalibration
+        from logtools.io import read_toml
+
+        inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))
+    if config.engine_inertia == "calibration" and inertia is not None and inertia.has_engine_inertia:
+        header["engine inertia"] = (f"eq. 1 explicit: J_E {inertia.engine_inertia_kg_m2:.4f} kg m^2, engine-out m_eq "
+                                    + ", ".join(f"g{g.gear} {g.equivalent_mass_engine_out_kg:.0f} kg"
+                                                for g in inertia.gears) + " (inertia calibration)")
+    else:
+        header["engine inertia"] = "lumped in the inertia calibration's equivalent mass"
     markdown = [
         "# Mass estimation accuracy (Table 2 per estimator)", "",
         f"Command: `{command}`", "",

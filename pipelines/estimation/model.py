@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from scipy import signal as sps
 
+from calib.engine import engine_inertia_fit  # noqa: F401  (eq. 1's J_E: a calibration, re-exported)
 from calib.results import FrictionCalibration, InertiaCalibration
 from calib.vehicle import STANDARD_GRAVITY, VehicleDataSheet
 from logtools.glossary import WHEEL_SPEED_SIGNALS
@@ -82,45 +83,6 @@ def converter_turbine_torque(engine_speed: np.ndarray, speed_ratio: np.ndarray, 
     clipped = np.clip(np.nan_to_num(ratio, nan=0.0), 0.0, 1.0)
     pump = (np.asarray(engine_speed, dtype=float) / sheet.capacity_factor(clipped)) ** 2
     return np.where(np.isfinite(ratio), sheet.torque_ratio(clipped) * pump, np.nan)
-
-
-def engine_inertia_fit(
-    df: pd.DataFrame,
-    sheet: VehicleDataSheet,
-    torque_gain: float = 1.0,
-    cutoff_hz: float = 2.0,
-    min_torque_N_m: float = 20.0,
-) -> tuple[float, float, int]:
-    """J_E of eq. 1 from one log: ``T_Ein / gain - (omega_E / K(SR))^2 = J_E dw_E/dt + T_0`` by least squares.
-
-    The converter's pump absorbs ``(omega_E / K)^2`` (data sheet); what the engine delivers beyond
-    that accelerates its own inertia (eq. 1) or drives the oil pump (``T_0``, roughly constant).
-    Samples: converter open, SR 0.2-0.85, a forward gear, no shift, torque above ``min_torque_N_m``.
-
-    Args:
-        df: canonical signals. sheet: data sheet (K(SR)). torque_gain: logged / true torque [1].
-    Returns:
-        (J_E [kg m^2], T_0 [N m], samples used).
-    """
-    time_s = df.index.to_numpy(dtype=float)
-    rate_hz = 1.0 / float(np.median(np.diff(time_s))) if time_s.size > 1 else 100.0
-    engine_speed = lowpass(df["engine_speed"].to_numpy(dtype=float), rate_hz, cutoff_hz)
-    speed_ratio = converter_speed_ratio(lowpass(df["turbine_speed"].to_numpy(dtype=float), rate_hz, cutoff_hz),
-                                        engine_speed)
-    torque = lowpass(df["engine_torque"].to_numpy(dtype=float), rate_hz, cutoff_hz) / torque_gain
-    pump = (engine_speed / sheet.capacity_factor(np.clip(np.nan_to_num(speed_ratio), 0.0, 1.0))) ** 2
-    engine_acceleration = derivative(engine_speed, time_s)
-    ok = np.isfinite(speed_ratio) & (speed_ratio > 0.2) & (speed_ratio < 0.85) & (torque > min_torque_N_m)
-    ok &= np.nan_to_num(df["gear"].to_numpy(dtype=float)) >= 1
-    for flag in ("gear_shift_active", "lockup_engaged"):
-        if flag in df.columns:
-            ok &= np.nan_to_num(df[flag].to_numpy(dtype=float), nan=1.0) < 0.5
-    ok &= np.isfinite(torque) & np.isfinite(engine_acceleration)
-    if ok.sum() < 50 or np.ptp(engine_acceleration[ok]) < 1.0:
-        return float("nan"), float("nan"), int(ok.sum())
-    design = np.stack([engine_acceleration[ok], np.ones(ok.sum())], axis=1)
-    (inertia, offset), *_ = np.linalg.lstsq(design, torque[ok] - pump[ok], rcond=None)
-    return float(inertia), float(offset), int(ok.sum())
 
 
 def rotating_inertia_force(equivalent_mass_kg: np.ndarray, wheel_acceleration: np.ndarray) -> np.ndarray:
@@ -263,7 +225,8 @@ def build_regression(
 
     Returns:
         DataFrame on ``df``'s index with columns ``speed_mps``, ``gear``, ``speed_ratio``,
-        ``wheel_acceleration_mps2`` (a_x), ``accelerometer_mps2`` (a_x + g sin theta),
+        ``wheel_acceleration_mps2`` (a_x), ``accelerometer_mps2`` (a_x + g sin theta, the friction
+        calibration's ``accelerometer_offset_mps2`` subtracted),
         ``traction_force_N`` (T R_TC i_TM i_FD / r_eff), ``inertia_force_N`` (m_eq a_x),
         ``friction_force_N``, ``aero_force_N``, ``rolling_per_kg_mps2`` ((A + B v)/m_ref),
         ``force_N`` (y of eq. 5: F_w - C v^2 - F_fric), ``regressor_mps2`` (accelerometer + rolling/kg),
@@ -312,7 +275,9 @@ def build_regression(
 
     speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
     wheel_acceleration = derivative(speed_filtered, time_s)
-    accelerometer = lowpass(df["longitudinal_acceleration"].to_numpy(dtype=float), sample_rate_hz, cutoff)
+    # the calibrated sensor offset (calib friction: cruise run pairs) is taken out of the accelerometer
+    offset = getattr(friction, "accelerometer_offset_mps2", 0.0)
+    accelerometer = lowpass(df["longitudinal_acceleration"].to_numpy(dtype=float) - offset, sample_rate_hz, cutoff)
 
     if options.traction_source == "converter":
         turbine_torque = converter_turbine_torque(engine_speed, speed_ratio, sheet)

@@ -23,7 +23,7 @@ import io
 import json
 import shutil
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +88,7 @@ def plan_campaign(small: bool = False) -> list[LogPlan]:
         speeds = CRUISE_SPEEDS_KMH[gear][::2] if small else CRUISE_SPEEDS_KMH[gear]
         for speed in speeds:
             for direction, label in ((1, "a"), (-1, "b")):
-                fmt = ("log",) if (gear, speed, label) == (3, 45.0, "a") else ("blf",)
+                fmt = ("log",) if (gear, speed, label) == (3, 55.0, "a") else ("blf",)
                 add(f"cruise_g{gear}_{speed:.0f}kmh_{label}", "cruise", 0.0, fmt,
                     {"gear": gear, "speed_mps": speed / 3.6, "direction": direction,
                      "duration_s": 10.0 if small else 12.0}, ("pair", f"cruise{gear}_{speed:.0f}"))
@@ -120,6 +120,19 @@ def _pair_road(seed: int, pair_id: str, kind: str) -> tuple[GradeProfile, float]
     wind = float(rng.uniform(-PROVING_GROUND_MAX_WIND_MPS, PROVING_GROUND_MAX_WIND_MPS))
     # a straight test track of uniform grade: driven both ways, grade and wind flip sign exactly
     return GradeProfile.constant(float(rng.uniform(-PROVING_GROUND_MAX_GRADE, PROVING_GROUND_MAX_GRADE))), wind
+
+
+ACCELEROMETER_OFFSET_STREAM = 3_000_017  # SeedSequence key of the car's accelerometer offset
+
+
+def campaign_vehicle(seed: int) -> TrueVehicle:
+    """The campaign's car: the default vehicle with its accelerometer offset drawn from the seed
+    (N(0, ``accelerometer_offset_std_mps2``)): a seed is one car, the same offset in all its logs."""
+    vehicle = default_vehicle()
+    sensors = vehicle.sensors
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), ACCELEROMETER_OFFSET_STREAM]))
+    offset = float(rng.normal(0.0, sensors.accelerometer_offset_std_mps2))
+    return vehicle.with_changes(sensors=replace(sensors, accelerometer_offset_mps2=round(offset, 6)))
 
 
 def build_manoeuvre(plan: LogPlan, seed: int) -> Manoeuvre:
@@ -166,7 +179,7 @@ def generate_log(plan: LogPlan, seed: int, vehicle: TrueVehicle | None = None, d
     from logtools import load_dbc
     from logtools.encode import encode
 
-    vehicle = vehicle or default_vehicle()
+    vehicle = vehicle or campaign_vehicle(seed)
     dbc = dbc if dbc is not None else load_dbc(DBC_PATH)
     manoeuvre = build_manoeuvre(plan, seed)
     _, sensor_seed, bus_rng = _streams(seed, plan.index)
@@ -230,7 +243,7 @@ def write_campaign(out_dir: str | Path, seed: int, small: bool = False, force: b
     manifest = out / "manifest.csv"
     check_output_path(manifest, force)
     out.mkdir(parents=True, exist_ok=True)
-    vehicle = default_vehicle()
+    vehicle = campaign_vehicle(seed)
     dbc = load_dbc(DBC_PATH)
     plans = [plan for plan in plan_campaign(small) if only is None or plan.stem in set(only)]
     rows: list[dict[str, Any]] = []

@@ -166,7 +166,7 @@ def cruise(gear: int, speed_mps: float, duration_s: float = 20.0, grade: GradePr
 
 
 def constant_acceleration(gear: int, acceleration_mps2: float, start_speed_mps: float, end_speed_mps: float,
-                          settle_s: float = 3.0, hold_s: float = 2.0, grade: GradeProfile | float = 0.0,
+                          settle_s: float = 3.0, hold_s: float = 6.0, grade: GradeProfile | float = 0.0,
                           head_wind_mps: float = 0.0, direction: int = 1, lockup_inhibit: bool = True,
                           name: str = "constant_accel") -> Manoeuvre:
     """A speed ramp ``start -> end`` [m/s] at ``acceleration_mps2`` [m/s^2] in a held gear (1-3).

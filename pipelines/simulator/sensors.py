@@ -2,7 +2,8 @@
 
 Per canonical signal: the true value ``delay`` seconds ago (transport delay, 10-30 ms), then
 - engine_torque: the ECU's estimate, ``gain * T_Ein + offset`` (a small gain error);
-- longitudinal_acceleration: ``a_x + g sin(grade) + bias + noise`` (the accelerometer feels gravity);
+- longitudinal_acceleration: ``a_x + g sin(grade) + bias + noise`` (the accelerometer feels gravity;
+  bias = the car's sensor offset + a small per-log drift);
 - wheel speeds: noise then quantisation at the DBC resolution; vehicle_speed: mean of the free
   (rear) wheels, as an ESP reference speed;
 - every signal: quantised at its DBC resolution (``RESOLUTION_SI``).
@@ -58,11 +59,15 @@ class SensorModel:
         n = int(self.time[-1] / NOISE_GRID_S) + 2
         p = self.params
         r = vehicle.wheels.effective_radius_m
-        bias = float(rng.normal(0.0, p.accelerometer_bias_std_mps2))
+        # the car's offset (sensor property) plus this log's drift of it (temperature)
+        drift = float(rng.normal(0.0, p.accelerometer_drift_std_mps2))
+        bias = p.accelerometer_offset_mps2 + drift
         self.effects: dict[str, Any] = {
             "engine_torque_gain": p.engine_torque_gain,
             "engine_torque_offset_Nm": p.engine_torque_offset_Nm,
             "accelerometer_bias_mps2": bias,
+            "accelerometer_offset_mps2": p.accelerometer_offset_mps2,
+            "accelerometer_drift_mps2": drift,
             "accelerometer_noise_mps2": p.accelerometer_noise_mps2,
             "wheel_speed_noise_mps": p.wheel_speed_noise_mps,
             "delay_s": dict(p.delay_s),

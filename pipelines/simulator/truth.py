@@ -9,14 +9,21 @@ Never read by the pipeline; only tests and the accuracy report compare with it.
   point (``steady_cruise``): ``F_friction = T_Ein R_TC(SR) i_TM i_FD / r_eff - F_road(v)``.  It
   contains the gearbox drag, spin and mesh losses and the oil pump, referred to the wheel.
 - Inertia per gear: *measured* on noise-free internal signals of simulated constant-acceleration
-  runs at the reference mass (three accelerations per gear, flat, no wind): the slope of the
-  regression of ``T_Ein R_TC(SR) i / r - R_total(v) - m a`` on the true ``a``, i.e. exactly eq. 7
-  of the paper as a mass ``m_eq = J_eq / r^2``, with its intercept.  It includes the rotating
-  parts, the engine's acceleration through the converter and the part of the mesh loss that grows
-  with torque.  With T_Ein (what a log carries) the engine's own acceleration J_E domega_E/dt is not
-  proportional to a_x while the converter slips, which shows up as an intercept (about 140 N in
-  gear 1); the same regression with the true T_Eout of eq. 1 is given as
-  ``equivalent_mass_engine_out_kg`` / ``intercept_engine_out_N`` for reference.
+  runs at the reference mass (three accelerations per gear, flat, no wind): eq. 7 of the paper as
+  a mass, the least-squares slope through the origin of ``T_I / r = T_E R_TC(SR) i / r - R_total(v)
+  - m a`` on the true ``a`` (R_total with the steady-cruise friction at each speed) (through the origin because the friction truth is defined in steady
+  cruise, where T_I = 0 at a = 0).  The windows are the *steady* part of each ramp, as a
+  calibration can measure it on constant-acceleration windows: from the time after which the true
+  acceleration stays within 15 % and the engine's angular acceleration within 25 % of their
+  medians over the ramp's second half (the throttle step's converter transient has decayed) to
+  0.3 s before the ramp's end (``steady_ramp_window``).  Reported three ways:
+  ``equivalent_mass_kg`` with T_E = T_Ein (the engine's inertia lumped in, the paper's eq. 7 as
+  a log allows it), ``equivalent_mass_engine_out_kg`` with the true T_Eout = T_Ein - J_E
+  domega_E/dt of eq. 1 (the parts behind the engine, including the mesh loss that grows with the
+  transmitted torque), and ``rigid_rotating_mass_kg`` (the rotating parts alone, no loss).  The
+  true J_E is ``engine_inertia_kg_m2``.  Earlier versions started the windows 1 s into the ramp,
+  inside the gear-1 transient where T_I is not proportional to a (gear 1 lumped 296 kg there,
+  533 kg on the steady part; engine-out 236 vs 253 kg).
 """
 
 from __future__ import annotations
@@ -32,9 +39,9 @@ from .vehicle import TrueVehicle, aero_drag_force, rolling_resistance_force
 ROAD_LOAD_FIT_SPEEDS_MPS = np.linspace(20.0, 120.0, 51) / 3.6
 # Cruise speeds per gear [km/h] of the campaign, and where the truth friction is stated.
 CRUISE_SPEEDS_KMH: dict[int, tuple[float, ...]] = {
-    1: (10.0, 15.0, 20.0),
-    2: (20.0, 30.0, 40.0),
-    3: (30.0, 45.0, 60.0),
+    1: (10.0, 20.0, 30.0),  # gears 1-3 up to the constant-acceleration ramps' end speed: the inertia
+    2: (20.0, 35.0, 55.0),  # calibration's grade references after the ramp need the friction there
+    3: (30.0, 55.0, 80.0),
     4: (45.0, 60.0, 80.0),
     5: (60.0, 80.0, 100.0),
     6: (80.0, 100.0, 120.0),
@@ -151,6 +158,27 @@ def friction_force_truth(vehicle: TrueVehicle, gear: int, speed_mps: np.ndarray 
     return np.asarray(np.interp(speed_mps, entry["speed_mps"], entry["force_N"]))
 
 
+def steady_ramp_window(time_s: np.ndarray, acceleration_mps2: np.ndarray, engine_acceleration_rad_s2: np.ndarray,
+                       ramp_start_s: float, ramp_end_s: float, acceleration_tolerance: float = 0.15,
+                       engine_tolerance: float = 0.25, end_margin_s: float = 0.3) -> np.ndarray:
+    """Mask of the steady part of a constant-acceleration ramp (module docstring), times in [s].
+
+    Starts after the last sample of the ramp whose acceleration [m/s^2] (or engine angular
+    acceleration [rad/s^2]) differs from its median over the ramp's second half by more than the
+    relative tolerance; ends ``end_margin_s`` before the ramp's end.
+    """
+    end = ramp_end_s - end_margin_s
+    ramp = (time_s >= ramp_start_s) & (time_s <= end)
+    late = ramp & (time_s > 0.5 * (ramp_start_s + end))
+    start = ramp_start_s
+    for values, tolerance in ((acceleration_mps2, acceleration_tolerance), (engine_acceleration_rad_s2, engine_tolerance)):
+        reference = float(np.median(values[late]))
+        outside = np.flatnonzero(ramp & (np.abs(values - reference) > tolerance * abs(reference)))
+        if outside.size:
+            start = max(start, float(time_s[outside[-1]]))
+    return (time_s > start) & (time_s < end)
+
+
 @lru_cache(maxsize=8)
 def inertia_truth(vehicle: TrueVehicle) -> dict[str, dict[str, float]]:
     """Equivalent mass per gear 1-3 [kg], measured on noise-free constant-acceleration runs (eq. 7)."""
@@ -168,28 +196,36 @@ def inertia_truth(vehicle: TrueVehicle) -> dict[str, dict[str, float]]:
         for rate in CONSTANT_ACCEL_RATES_MPS2[gear]:
             run = manoeuvres.constant_acceleration(gear, rate, v0 / 3.6, v1 / 3.6)
             states = run_plant(vehicle, run, mass, record_every=10)
-            start, end = run.description["ramp_start_s"] + 1.0, run.description["ramp_end_s"] - 0.3
-            window = (states["time_s"] > start) & (states["time_s"] < end) & (states["lockup_engaged"] == 0)
+            time = states["time_s"].to_numpy()
+            engine_accel = np.gradient(states["engine_speed_rad_s"].to_numpy(), time)
+            window = steady_ramp_window(time, states["acceleration_mps2"].to_numpy(), engine_accel,
+                                        run.description["ramp_start_s"], run.description["ramp_end_s"])
+            window &= states["lockup_engaged"].to_numpy() == 0
             s = states[window]
             traction = (s["engine_torque_Nm"] * sheet.torque_ratio(s["speed_ratio"]) * vehicle.overall_ratio(gear)
                         / r)
             v = s["speed_mps"].to_numpy()
-            resistance = road_law(vehicle, v, mass) + friction_force_truth(vehicle, gear, v)
+            resistance = road_law(vehicle, v, mass) + _steady_friction(vehicle, gear, v)
             accelerations.append(s["acceleration_mps2"].to_numpy())
             residuals.append(traction.to_numpy() - resistance - mass * s["acceleration_mps2"].to_numpy())
-            # eq. 1: T_Eout = T_Ein - J_E domega_E/dt, with the true J_E (not observable in a log)
-            engine_accel = np.gradient(states["engine_speed_rad_s"].to_numpy(), states["time_s"].to_numpy())[window]
-            engine_inertia_force = (vehicle.engine.inertia_kg_m2 * engine_accel * sheet.torque_ratio(s["speed_ratio"])
-                                    * vehicle.overall_ratio(gear) / r)
+            # eq. 1: T_Eout = T_Ein - J_E domega_E/dt, with the true J_E
+            engine_inertia_force = (vehicle.engine.inertia_kg_m2 * engine_accel[window]
+                                    * sheet.torque_ratio(s["speed_ratio"]) * vehicle.overall_ratio(gear) / r)
             residuals_out.append(residuals[-1] - engine_inertia_force)
         a = np.concatenate(accelerations)
-        slope, intercept = np.polyfit(a, np.concatenate(residuals), 1)
-        slope_out, intercept_out = np.polyfit(a, np.concatenate(residuals_out), 1)
-        out[str(gear)] = {"equivalent_mass_kg": float(slope), "intercept_N": float(intercept),
-                          "equivalent_mass_engine_out_kg": float(slope_out),
-                          "intercept_engine_out_N": float(intercept_out),
-                          "rigid_rotating_mass_kg": _rigid_equivalent_mass(vehicle, gear)}
+        out[str(gear)] = {"equivalent_mass_kg": float(a @ np.concatenate(residuals) / (a @ a)),
+                          "equivalent_mass_engine_out_kg": float(a @ np.concatenate(residuals_out) / (a @ a)),
+                          "rigid_rotating_mass_kg": _rigid_equivalent_mass(vehicle, gear),
+                          "engine_inertia_kg_m2": float(vehicle.engine.inertia_kg_m2)}
     return out
+
+
+def _steady_friction(vehicle: TrueVehicle, gear: int, speed_mps: np.ndarray) -> np.ndarray:
+    """The steady-cruise friction loss of eq. 6 [N] at each speed [m/s] (on a 0.5 km/h grid, linear
+    between), independent of the campaign's cruise speeds."""
+    grid = np.arange(np.floor(np.min(speed_mps) * 7.2) / 7.2, np.max(speed_mps) + 0.3, 0.5 / 3.6)
+    forces = [steady_cruise(vehicle, gear, float(v), vehicle.reference_mass_kg)["friction_force_N"] for v in grid]
+    return np.interp(speed_mps, grid, forces)
 
 
 def _rigid_equivalent_mass(vehicle: TrueVehicle, gear: int) -> float:
@@ -224,6 +260,8 @@ def truth_sidecar(vehicle: TrueVehicle, log: str, manoeuvre: Any, extra_load_kg:
             "road_load": "quadratic fit of the true rolling + aero law over 20-120 km/h at true_mass_kg, no wind/grade",
             "friction": "eq. 6 force T_Ein R_TC i / r minus the true road load in steady cruise at the reference "
                         f"mass {vehicle.reference_mass_kg} kg, flat road, no wind",
-            "inertia": "slope of eq. 7 residual on true a_x over noise-free constant-acceleration runs",
+            "inertia": "slope through the origin of the eq. 7 residual on true a_x over the steady part of noise-free "
+                       "constant-acceleration ramps (a within 15 %, engine acceleration within 25 % of their late-ramp "
+                       "medians); T_Ein (lumped) and T_Eout = T_Ein - J_E domega_E/dt (engine_out)",
         },
     }

@@ -217,7 +217,12 @@ class SensorParameters:
     Attributes:
         engine_torque_gain: ECU torque estimate / true T_Ein [1] (a small gain error).
         engine_torque_offset_Nm: its offset [N*m].
-        accelerometer_bias_std_mps2: per-log bias drawn from N(0, std) [m/s^2].
+        accelerometer_offset_mps2: this car's accelerometer offset [m/s^2]: a property of the sensor
+            cluster, the same in every drive (``campaign.campaign_vehicle`` draws it per seed).
+        accelerometer_offset_std_mps2: spread of that offset over cars [m/s^2] (what a campaign draws
+            from): 0.05 m/s^2 (5 mg), the offset left after an end-of-line auto-zero within the
+            50-100 mg offset stability ESP accelerometers are specified to (README simulator section).
+        accelerometer_drift_std_mps2: per-log drift of the offset (temperature) [m/s^2], N(0, std): 0.01.
         accelerometer_noise_mps2: white noise std at 100 Hz [m/s^2].
         yaw_rate_noise_rad_s, lateral_acceleration_noise_mps2: [rad/s], [m/s^2].
         wheel_speed_noise_mps: std before quantisation [m/s].
@@ -227,7 +232,9 @@ class SensorParameters:
 
     engine_torque_gain: float = 1.02
     engine_torque_offset_Nm: float = 0.0
-    accelerometer_bias_std_mps2: float = 0.03
+    accelerometer_offset_mps2: float = 0.0
+    accelerometer_offset_std_mps2: float = 0.05
+    accelerometer_drift_std_mps2: float = 0.01
     accelerometer_noise_mps2: float = 0.03
     yaw_rate_noise_rad_s: float = 0.002
     lateral_acceleration_noise_mps2: float = 0.03

@@ -1,0 +1,216 @@
+"""The engine's own inertia J_E of eq. 1 of the paper, from the converter relation.
+
+    T_Eout = T_Ein - J_E domega_E/dt                                                    (eq. 1)
+
+With the lock-up clutch open, T_Eout drives the converter's pump, which absorbs
+``T_pump = (omega_E / K(SR))^2`` (the capacity factor K of the data sheet), plus the oil pump
+``T_0`` (roughly constant).  So, per sample of an open-converter stretch in gear,
+
+    T_Ein / gain - (omega_E / K(SR))^2 = J_E domega_E/dt + T_0
+
+is linear in J_E; the throttle steps of constant-acceleration runs and launches make the engine
+speed flare (domega_E/dt up to ~200 rad/s^2), which is what makes J_E observable.
+
+The torque signal arrives later than the engine speed (their transport delays differ by tens of
+ms); during a flare 10 ms of delay moves J_E by about 5 %.  So the delay is fitted with J_E: the
+lag ``engine_torque_lag_s`` that minimises the residual of the pooled least squares (one T_0 per
+log), refined by a parabola through the minimum.
+
+Both signals are low-passed by the same zero-phase filter before the derivative, which keeps the
+relation exact for a constant J_E.  Everything here is a pure function on canonical DataFrames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import signal as sps
+
+from calib.errors import CalibrationError
+from calib.vehicle import VehicleDataSheet
+
+FILTER_CUTOFF_HZ = 2.0
+"""Low-pass cutoff of the J_E fit [Hz]: keeps the flare (a ~0.1 s torque lag) and drops sensor noise."""
+
+
+def lowpass(values: np.ndarray, sample_rate_hz: float, cutoff_hz: float = FILTER_CUTOFF_HZ) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low-pass [same unit]; NaN runs bridged linearly, then NaN again."""
+    data = np.asarray(values, dtype=float)
+    finite = np.isfinite(data)
+    if cutoff_hz <= 0 or data.size < 16 or not finite.any():
+        return data.copy()
+    index = np.arange(data.size)
+    filled = np.interp(index, index[finite], data[finite])
+    sos = sps.butter(2, cutoff_hz, btype="low", fs=sample_rate_hz, output="sos")
+    out = sps.sosfiltfilt(sos, filled)
+    out[~finite] = np.nan
+    return out
+
+
+def delayed(values: np.ndarray, sample_rate_hz: float, lag_s: float) -> np.ndarray:
+    """Undo a delay: ``out(t) = values(t + lag_s)`` [same unit], linear between samples, NaN past the ends."""
+    data = np.asarray(values, dtype=float)
+    if lag_s == 0 or data.size == 0:
+        return data.copy()
+    position = np.arange(data.size) + lag_s * sample_rate_hz
+    return np.interp(position, np.arange(data.size), data, left=np.nan, right=np.nan)
+
+
+def engine_out_torque(engine_torque_Nm: np.ndarray, engine_acceleration_rad_s2: np.ndarray,
+                      engine_inertia_kg_m2: float) -> np.ndarray:
+    """Eq. 1 of the paper: T_Eout = T_Ein - J_E domega_E/dt [N*m].
+
+    Args:
+        engine_torque_Nm: T_Ein [N*m]. engine_acceleration_rad_s2: domega_E/dt [rad/s^2].
+        engine_inertia_kg_m2: J_E [kg*m^2].
+    """
+    return np.asarray(engine_torque_Nm, dtype=float) - engine_inertia_kg_m2 * np.asarray(engine_acceleration_rad_s2)
+
+
+@dataclass(frozen=True)
+class EngineInertiaSamples:
+    """The samples of one log that enter the eq. 1 fit: x = domega_E/dt [rad/s^2], y = T_Ein/gain - T_pump [N*m]."""
+
+    source: str
+    engine_acceleration_rad_s2: np.ndarray
+    excess_torque_Nm: np.ndarray
+
+
+def engine_inertia_samples(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_gain: float = 1.0,
+                           torque_lag_s: float = 0.0, source: str = "log", cutoff_hz: float = FILTER_CUTOFF_HZ,
+                           min_torque_Nm: float = 20.0, speed_ratio_range: tuple[float, float] = (0.2, 0.85),
+                           ) -> EngineInertiaSamples:
+    """Samples of the converter relation (module docstring) of one log.
+
+    Kept: converter open (``lockup_engaged`` 0), SR = omega_T / omega_E inside ``speed_ratio_range``
+    (below coupling, where K(SR) is defined and not too steep), a forward gear, no shift under way,
+    torque above ``min_torque_Nm`` [N*m] (the engine drives).  ``torque_lag_s`` [s]: the torque
+    signal is read that much later (positive: it arrives after the engine speed).
+    """
+    time = np.asarray(frame.index, dtype=float)
+    if time.size < 16:
+        return EngineInertiaSamples(source, np.array([]), np.array([]))
+    rate = 1.0 / float(np.median(np.diff(time)))
+    engine_speed = lowpass(frame["engine_speed"].to_numpy(dtype=float), rate, cutoff_hz)
+    turbine_speed = lowpass(frame["turbine_speed"].to_numpy(dtype=float), rate, cutoff_hz)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed_ratio = np.where(engine_speed > 1.0, turbine_speed / engine_speed, np.nan)
+    torque = lowpass(delayed(frame["engine_torque"].to_numpy(dtype=float), rate, torque_lag_s), rate, cutoff_hz)
+    torque = torque / torque_gain
+    pump = (engine_speed / sheet.capacity_factor(np.clip(np.nan_to_num(speed_ratio), 0.0, 1.0))) ** 2
+    acceleration = np.gradient(engine_speed, time)
+    low, high = speed_ratio_range
+    ok = np.isfinite(speed_ratio) & (speed_ratio > low) & (speed_ratio < high) & (torque > min_torque_Nm)
+    ok &= np.nan_to_num(frame["gear"].to_numpy(dtype=float)) >= 1
+    for flag in ("gear_shift_active", "lockup_engaged"):
+        if flag in frame.columns:
+            ok &= np.nan_to_num(frame[flag].to_numpy(dtype=float), nan=1.0) < 0.5
+    ok &= np.isfinite(torque) & np.isfinite(acceleration)
+    return EngineInertiaSamples(source, acceleration[ok], (torque - pump)[ok])
+
+
+def engine_inertia_fit(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_gain: float = 1.0,
+                       cutoff_hz: float = FILTER_CUTOFF_HZ, min_torque_N_m: float = 20.0,
+                       torque_lag_s: float = 0.0) -> tuple[float, float, int]:
+    """J_E of eq. 1 from one log at a given torque lag: ``T_Ein/gain - (omega_E/K)^2 = J_E domega_E/dt + T_0``.
+
+    Returns (J_E [kg m^2], T_0 [N m], samples used); NaN when fewer than 50 samples or the engine
+    acceleration spans less than 1 rad/s^2 (nothing to fit).
+    """
+    samples = engine_inertia_samples(frame, sheet, torque_gain, torque_lag_s, cutoff_hz=cutoff_hz,
+                                     min_torque_Nm=min_torque_N_m)
+    x, y = samples.engine_acceleration_rad_s2, samples.excess_torque_Nm
+    if x.size < 50 or np.ptp(x) < 1.0:
+        return float("nan"), float("nan"), int(x.size)
+    (inertia, offset), *_ = np.linalg.lstsq(np.stack([x, np.ones_like(x)], axis=1), y, rcond=None)
+    return float(inertia), float(offset), int(x.size)
+
+
+@dataclass(frozen=True)
+class EngineInertiaEstimate:
+    """J_E of eq. 1 fitted over several logs.
+
+    Attributes:
+        engine_inertia_kg_m2: J_E [kg m^2]. std_kg_m2: its standard error [kg m^2] (jackknife over
+            logs with three or more, else least squares).
+        engine_torque_lag_s: delay of the torque signal behind the engine speed found with it [s].
+        offsets_Nm: T_0 per log [N m] (oil pump, accessories). n_samples: samples used.
+        sources: the logs that contributed. lags_s, residual_ss: the lag scan (for plots).
+    """
+
+    engine_inertia_kg_m2: float
+    std_kg_m2: float
+    engine_torque_lag_s: float
+    offsets_Nm: tuple[float, ...]
+    n_samples: int
+    sources: tuple[str, ...]
+    lags_s: np.ndarray
+    residual_ss: np.ndarray
+
+
+def _pooled_fit(samples: Sequence[EngineInertiaSamples]) -> tuple[np.ndarray, float]:
+    x = np.concatenate([s.engine_acceleration_rad_s2 for s in samples])
+    y = np.concatenate([s.excess_torque_Nm for s in samples])
+    design = np.zeros((x.size, 1 + len(samples)))
+    design[:, 0] = x
+    row = 0
+    for k, s in enumerate(samples):  # one T_0 per log: the oil pump's drag differs with temperature
+        design[row: row + s.excess_torque_Nm.size, 1 + k] = 1.0
+        row += s.excess_torque_Nm.size
+    coefficients, *_ = np.linalg.lstsq(design, y, rcond=None)
+    residual = y - design @ coefficients
+    return coefficients, float(residual @ residual)
+
+
+def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleDataSheet, torque_gain: float = 1.0,
+                       max_lag_s: float = 0.08, lag_step_s: float = 0.005, min_samples: int = 50,
+                       min_acceleration_span_rad_s2: float = 20.0) -> EngineInertiaEstimate:
+    """J_E (eq. 1) and the torque signal's lag behind the engine speed, pooled over ``logs``.
+
+    Logs whose open-converter samples span less than ``min_acceleration_span_rad_s2`` [rad/s^2] of
+    engine acceleration are left out (a steady drive cannot separate J_E from T_0).  The lag is
+    scanned over +-``max_lag_s`` [s] in ``lag_step_s`` steps and refined by a parabola through the
+    smallest residual sum of squares.
+
+    Raises:
+        CalibrationError: no log with an engine-speed flare in an open converter.
+    """
+    usable = []
+    for source, frame in logs:
+        samples = engine_inertia_samples(frame, sheet, torque_gain, 0.0, source)
+        x = samples.engine_acceleration_rad_s2
+        if x.size >= min_samples and np.ptp(x) >= min_acceleration_span_rad_s2:
+            usable.append((source, frame))
+    if not usable:
+        raise CalibrationError(f"no log of {len(logs)} lets the engine inertia J_E be fitted (eq. 1): need a throttle "
+                               "step with the converter open (a constant-acceleration run or a launch)")
+    lags = np.arange(-max_lag_s, max_lag_s + 1e-9, lag_step_s)
+
+    def at(lag_s: float) -> tuple[list[EngineInertiaSamples], np.ndarray, float]:
+        samples = [engine_inertia_samples(frame, sheet, torque_gain, lag_s, source) for source, frame in usable]
+        coefficients, ss = _pooled_fit(samples)
+        return samples, coefficients, ss
+
+    scan = np.array([at(float(lag))[2] for lag in lags])
+    best = int(np.argmin(scan))
+    lag = float(lags[best])
+    if 0 < best < lags.size - 1:
+        left, centre, right = scan[best - 1: best + 2]
+        curvature = left - 2.0 * centre + right
+        if curvature > 0:
+            lag += 0.5 * lag_step_s * (left - right) / curvature
+    samples, coefficients, ss = at(lag)
+    n = sum(s.excess_torque_Nm.size for s in samples)
+    if len(samples) >= 3:
+        jack = np.array([_pooled_fit([s for j, s in enumerate(samples) if j != k])[0][0] for k in range(len(samples))])
+        std = float(np.sqrt((len(jack) - 1) / len(jack) * np.sum((jack - jack.mean()) ** 2)))
+    else:
+        x = np.concatenate([s.engine_acceleration_rad_s2 for s in samples])
+        dof = max(n - 1 - len(samples), 1)
+        # samples 10 ms apart are correlated over the filter's ~0.25 s: count a quarter second as one
+        std = float(np.sqrt(ss / dof / np.sum((x - x.mean()) ** 2) * 25.0))
+    return EngineInertiaEstimate(float(coefficients[0]), std, lag, tuple(map(float, coefficients[1:])), n,
+                                 tuple(source for source, _ in usable), lags, scan)

@@ -1,0 +1,62 @@
+"""J_E of eq. 1 from the converter relation (``calib.engine``), against the simulator's hidden truth
+(``pipelines.simulator``: its plant integrates the engine, converter and driveline separately, with
+J_E = 0.21 kg m^2 and transport delays of 30 ms on the torque, 15 ms on the engine speed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib.engine import engine_inertia_fit, engine_out_torque, fit_engine_inertia
+from calib.errors import CalibrationError
+from pipelines.simulator import default_vehicle, manoeuvres, simulate
+
+VEHICLE = default_vehicle()
+SHEET = VEHICLE.data_sheet()
+TRUE_LAG_S = dict(VEHICLE.sensors.delay_s)["engine_torque"] - dict(VEHICLE.sensors.delay_s)["engine_speed"]
+
+
+@pytest.fixture(scope="module")
+def gear1_runs():
+    return [simulate(VEHICLE, manoeuvres.constant_acceleration(1, rate, 8 / 3.6, 30 / 3.6), 0.0, seed=7,
+                     with_truth=False) for rate in (0.6, 1.0, 1.4)]
+
+
+def test_engine_out_torque_is_eq_1() -> None:
+    # Reference: eq. 1 by hand, 200 N m - 0.21 kg m^2 x 100 rad/s^2 = 179 N m.
+    assert engine_out_torque(np.array([200.0]), np.array([100.0]), 0.21)[0] == pytest.approx(179.0)
+
+
+def test_engine_inertia_from_a_launch_at_the_true_lag() -> None:
+    # Reference: the simulator's J_E (0.21 kg m^2); 7 %: a launch fits 0.197 at the true 15 ms lag
+    # (the stall phase at SR 0.2-0.5, where K(SR) is steep and interpolated, weighs more than in the
+    # constant-acceleration runs calib uses).  The replay's old import path still works (re-export).
+    from pipelines.estimation.model import engine_inertia_fit as reexported
+
+    assert reexported is engine_inertia_fit
+    result = simulate(VEHICLE, manoeuvres.launch(throttle=0.45), 300.0, seed=4, with_truth=False)
+    inertia, offset, n = engine_inertia_fit(result.sensors, SHEET, result.sensor_effects["engine_torque_gain"],
+                                            torque_lag_s=TRUE_LAG_S)
+    assert n > 100
+    assert inertia == pytest.approx(VEHICLE.engine.inertia_kg_m2, rel=0.07)
+    assert 0.0 < offset < 5.0  # the oil-pump drag, 1.5 N m + 0.004 N m s / rad x omega_E
+
+
+def test_engine_inertia_and_torque_lag_from_constant_acceleration_runs(gear1_runs) -> None:
+    # Reference: J_E = 0.21 kg m^2 within 2 % and the torque's delay behind the engine speed, 15 ms,
+    # within 5 ms (the flare at the throttle step: 10 ms of lag is ~5 % of J_E, so both are identified).
+    logs = [(f"run{k}", run.sensors) for k, run in enumerate(gear1_runs)]
+    fit = fit_engine_inertia(logs, SHEET, gear1_runs[0].sensor_effects["engine_torque_gain"])
+    assert fit.engine_inertia_kg_m2 == pytest.approx(VEHICLE.engine.inertia_kg_m2, rel=0.02)
+    assert fit.engine_torque_lag_s == pytest.approx(TRUE_LAG_S, abs=0.005)
+    assert 0.0 < fit.std_kg_m2 < 0.01 and len(fit.sources) == 3
+    # at zero lag the same runs give J_E about 10 % low: the lag is what makes it right
+    at_zero = [engine_inertia_fit(df, SHEET, 1.02)[0] for _, df in logs]
+    assert np.median(at_zero) < 0.95 * VEHICLE.engine.inertia_kg_m2
+
+
+def test_steady_cruise_cannot_give_the_engine_inertia() -> None:
+    cruise = simulate(VEHICLE, manoeuvres.cruise(gear=3, speed_mps=50 / 3.6, duration_s=8.0), 0.0, seed=1,
+                      with_truth=False)
+    with pytest.raises(CalibrationError, match=r"engine inertia J_E.*throttle step with the converter open"):
+        fit_engine_inertia([("cruise", cruise.sensors)], SHEET)

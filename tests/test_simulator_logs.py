@@ -232,3 +232,16 @@ def test_seed2_cruise_frames_in_logger_order_through_blf(dbc, tmp_path):
         check_logger_order(np.array([-3.4e-5, 5.24e-4]), "x")
     with pytest.raises(RuntimeError, match=r"frame 2 at 0\.100000 s"):
         check_logger_order(np.array([0.0, 0.2, 0.1]), "x")
+
+
+def test_blf_writer_refuses_negative_times(tmp_path):
+    # Reference: BLF keeps unsigned ns offsets; a negative time used to wrap to ~1.8e10 s silently.
+    from logtools.errors import LogFormatError
+    from logtools.frames import Frames
+
+    frames = Frames(time_s=np.array([-3.4e-5, 0.01]), bus=np.zeros(2, np.int16), frame_id=np.array([1, 2], np.uint32),
+                    is_extended=np.zeros(2, bool), is_fd=np.zeros(2, bool), length=np.full(2, 8, np.uint8),
+                    data=np.zeros((2, 8), np.uint8))
+    with pytest.raises(LogFormatError, match=r"frame 0 at -0\.000034 s is before the log start"):
+        write_frames(frames, tmp_path / "negative.blf")
+    assert not (tmp_path / "negative.blf").exists()

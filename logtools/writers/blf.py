@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from logtools.errors import LogFormatError
 from logtools.frames import Frames
 from logtools.io import atomic_write_bytes
 
@@ -104,6 +105,11 @@ def _objects(frames: Frames) -> bytes:
 
 def write_blf(frames: Frames, path: str | Path, compression_level: int = 6) -> Path:
     """Write ``frames`` as a BLF file that python-can's BLFReader and ours read back identically."""
+    if len(frames) and float(np.min(frames.time_s)) < 0.0:
+        # BLF stores unsigned ns offsets from the header's start time: a negative time would wrap
+        first = int(np.argmax(frames.time_s < 0.0))
+        raise LogFormatError(f"{path}: frame {first} at {float(frames.time_s[first]):.6f} s is before the log "
+                             "start; BLF time stamps cannot be negative (shift the times, or the start_time, earlier)")
     objects = _objects(frames)
     body = bytearray()
     for start in range(0, len(objects), _CONTAINER_BYTES):

@@ -22,8 +22,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
-
 from logtools.errors import ConfigError
 from pipelines.fleet import add_fleet_arguments
 
@@ -74,6 +72,28 @@ def _inputs(args: argparse.Namespace) -> dict[str, Path]:
     return {name: Path(str(path)) for name, path in paths.items()}
 
 
+def replay_defaults(replay_command: Any, config_class: Any, gate_path: Path) -> dict[str, Any]:
+    """``ReplayConfig`` settings as `pipelines replay` makes them with its default options, read
+    from its own parser (so that a changed default there is a changed default here)."""
+    from logtools.io import read_toml
+    from pipelines.estimation.gate import GateConfig
+
+    parser = argparse.ArgumentParser()
+    replay_command.add_subparser(parser.add_subparsers())
+    defaults = parser.parse_args(["replay", "manifest.csv", "-o", "out"])
+    fields = config_class.__dataclass_fields__
+    settings: dict[str, Any] = {"gate": GateConfig.from_dict(read_toml(gate_path), source=str(gate_path))}
+    if "estimators" in fields and isinstance(getattr(defaults, "estimators", None), str):
+        settings["estimators"] = tuple(name.strip() for name in defaults.estimators.split(",") if name.strip())
+    torque_lag = getattr(defaults, "torque_lag", None)
+    if "torque_lag" in fields and torque_lag is not None:
+        settings["torque_lag"] = torque_lag if torque_lag in ("calibration", "estimate") else float(torque_lag)
+    for name in ("engine_inertia",):  # plain options the command passes through as they are
+        if name in fields and hasattr(defaults, name):
+            settings[name] = getattr(defaults, name)
+    return settings
+
+
 def run_fleet_replay(manifest_path: Path, inputs: dict[str, Path], output: Path, *, manoeuvres: list[str] | None = None,
                      rate_hz: float = REPLAY_RATE_HZ, cache_dir: Path | None = None, vehicle_name: str | None = None,
                      workers: int | None = None, scheduler: str | None = None,
@@ -85,9 +105,8 @@ def run_fleet_replay(manifest_path: Path, inputs: dict[str, Path], output: Path,
     from logtools.cache import DirectoryJournal
     from logtools.io import read_toml
     from pipelines.cli import replay as replay_command
-    from pipelines.estimation.gate import GateConfig
-    from pipelines.fleet import DecodeJob, decode_log, replay_campaign
-    from pipelines.replay import ESTIMATOR_NAMES, ReplayConfig
+    from pipelines.fleet import replay_campaign
+    from pipelines.replay import ReplayConfig
 
     base = manifest_path.parent
     manifest = replay_command.read_manifest(manifest_path)
@@ -104,18 +123,7 @@ def run_fleet_replay(manifest_path: Path, inputs: dict[str, Path], output: Path,
     gate_path = Path(replay_command.__file__).resolve().parents[1] / "gate_defaults.toml"
     cache = None if cache_dir is None else str(cache_dir)
 
-    def load(log: str) -> pd.DataFrame:
-        return decode_log(DecodeJob(str(base / log), str(inputs["dbc"]), str(inputs["signal_map"]), cache,
-                                    vehicle=vehicle_name, rate_hz=rate_hz))
-
-    settings: dict[str, Any] = {"gate": GateConfig.from_dict(read_toml(gate_path), source=str(gate_path)),
-                                "torque_lag": "calibration", "estimators": ESTIMATOR_NAMES}
-    # `pipelines replay`'s default --engine-inertia auto: eq. 1 explicit from the constant-acceleration runs
-    if hasattr(replay_command, "engine_out_inertia_from_manifest") and \
-            "engine_out_inertia" in ReplayConfig.__dataclass_fields__:
-        settings["engine_out_inertia"] = replay_command.engine_out_inertia_from_manifest(
-            manifest, base, load, sheet, friction, inertia, "calibration", source=str(manifest_path))
-    config = ReplayConfig(**settings)
+    config = ReplayConfig(**replay_defaults(replay_command, ReplayConfig, gate_path))
     from tqdm import tqdm
 
     with tqdm(total=len(selected), desc="replay", unit="log", file=sys.stderr, leave=False,

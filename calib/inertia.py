@@ -351,6 +351,8 @@ class InertiaRegression:
     through_origin: bool
     curvature_effect: float = 0.0
     method: str = "window means"
+    mass_slope: float = 0.0
+    mass_slope_std: float = float("nan")
 
 
 def regress_inertia_anchored(windows: Sequence[InertiaWindow], gear: int) -> InertiaRegression:
@@ -415,7 +417,9 @@ def regress_inertia_anchored(windows: Sequence[InertiaWindow], gear: int) -> Ine
                              float(sum(w.segment.duration_s for w in windows)), False, curvature_effect, "anchored")
 
 
-def regress_inertia_referenced(windows: Sequence[InertiaWindow], gear: int) -> InertiaRegression:
+def regress_inertia_referenced(windows: Sequence[InertiaWindow], gear: int,
+                               reference_mass_kg: float | None = None,
+                               min_mass_spread_kg: float = 200.0) -> InertiaRegression:
     """Eq. 7 through the origin over window means, each window's grade and wind force interpolated
     between steady stretches before and after its ramp (:func:`grade_reference`, linear in speed:
     exact for the head wind's drag ``C (2 v w + w^2)``).
@@ -424,11 +428,38 @@ def regress_inertia_referenced(windows: Sequence[InertiaWindow], gear: int) -> I
     calibration (T_I = 0 there by eq. 6); a per-run wind slope fitted freely instead
     (:func:`regress_inertia_anchored`) also absorbs any drift of T_I along the ramp (the
     converter's SR creeps up in gear 1) and moved gear 1 by -35 % on simulated runs.
-    """
-    fit = regress_inertia(windows, gear, min_windows=len(windows) + 1)
-    from dataclasses import replace
 
-    return replace(fit, through_origin=False, method="referenced (window means, through the origin)")
+    With runs at masses spanning ``min_mass_spread_kg`` [kg] or more, the equivalent mass is
+    let grow with the mass: T_I / r_eff = (m_eq + kappa (m - m_ref)) a_x.  A gearbox loss that is a
+    fraction mu of the transmitted torque takes kappa = mu / (1 - mu) of the force accelerating the
+    vehicle (a torque-signal gain error g does the same with kappa = g - 1); at one mass it cannot be
+    told from the rotating parts, and a heavier car then needs more than the calibrated m_eq.
+    """
+    masses = np.array([w.mass_kg for w in windows])
+    m_ref = float(np.min(masses)) if reference_mass_kg is None else reference_mass_kg
+    if np.ptp(masses) < min_mass_spread_kg:
+        fit = regress_inertia(windows, gear, min_windows=len(windows) + 1)
+        from dataclasses import replace
+
+        return replace(fit, through_origin=False, method="referenced (window means, through the origin)")
+    a = np.array([w.acceleration_mps2 for w in windows])
+    y = np.array([w.inertia_force_N for w in windows])
+    weight = np.array([w.segment.duration_s for w in windows])
+    weight = weight / weight.mean()
+    design = np.stack([a, (masses - m_ref) * a], axis=1)
+    sw = np.sqrt(weight)
+    coefficients, *_ = np.linalg.lstsq(design * sw[:, None], y * sw, rcond=None)
+    residual = y - design @ coefficients
+    dof = max(len(windows) - 2, 1)
+    covariance = float(np.sum(weight * residual**2)) / dof * np.linalg.pinv((design * sw[:, None]).T
+                                                                            @ (design * sw[:, None]))
+    y_ref = y - coefficients[1] * (masses - m_ref) * a  # window points moved to the reference mass
+    total = float(np.sum(weight * (y - np.average(y, weights=weight)) ** 2))
+    r_squared = 1.0 - float(np.sum(weight * residual**2)) / total if total > 0 else float("nan")
+    return InertiaRegression(gear, float(coefficients[0]), float(np.sqrt(covariance[0, 0])), 0.0, r_squared,
+                             float("nan"), a, y_ref, len(windows), float(sum(w.segment.duration_s for w in windows)),
+                             False, 0.0, "referenced (window means, through the origin, mass-dependent)",
+                             float(coefficients[1]), float(np.sqrt(covariance[1, 1])))
 
 
 def regress_inertia(windows: Sequence[InertiaWindow], gear: int, min_windows: int = 3,
@@ -546,7 +577,8 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
     if not windows:
         raise CalibrationError(f"no constant-acceleration window in {len(logs)} log(s) "
                                f"({len(rejected)} candidates rejected); need {MANOEUVRE_HELP['constant_accel']}")
-    regressions = _regressions(windows, wanted, anchored, min_windows, notes, "")
+    reference_mass = float(np.min([w.mass_kg for w in windows]))
+    regressions = _regressions(windows, wanted, anchored, min_windows, notes, "", reference_mass)
     engine_fit = None
     engine_regressions: dict[int, InertiaRegression] = {}
     if engine_inertia:
@@ -566,15 +598,14 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                                          engine_fit.engine_inertia_kg_m2)
                           for log, segment, reference in found_windows]
         engine_regressions = {r.gear: r for r in _regressions(engine_windows, wanted, anchored, min_windows, notes,
-                                                               " (engine-out)")}
-    reference_mass = float(np.mean([w.mass_kg for w in windows]))
+                                                               " (engine-out)", reference_mass)}
     nan = float("nan")
     entries = []
     for r in regressions:
         out = engine_regressions.get(r.gear)
         entries.append(GearInertia(r.gear, r.equivalent_mass_kg, r.std_kg, r.r_squared, r.n_windows, r.duration_s,
                                    out.equivalent_mass_kg if out else nan, out.std_kg if out else nan,
-                                   out.r_squared if out else nan))
+                                   out.r_squared if out else nan, r.mass_slope, out.mass_slope if out else 0.0))
     calibration = InertiaCalibration(
         gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),
         engine_inertia_kg_m2=engine_fit.engine_inertia_kg_m2 if engine_fit else nan,
@@ -585,7 +616,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
 
 
 def _regressions(windows: Sequence[InertiaWindow], wanted: Sequence[int], anchored: bool, min_windows: int,
-                 notes: list[str], label: str) -> list[InertiaRegression]:
+                 notes: list[str], label: str, reference_mass_kg: float | None = None) -> list[InertiaRegression]:
     regressions = []
     missing = []
     for gear in wanted:
@@ -594,7 +625,7 @@ def _regressions(windows: Sequence[InertiaWindow], wanted: Sequence[int], anchor
             missing.append(gear)
             continue
         if all(w.n_references >= 1 for w in in_gear):
-            regression = regress_inertia_referenced(in_gear, gear)
+            regression = regress_inertia_referenced(in_gear, gear, reference_mass_kg)
             single = sum(w.n_references == 1 for w in in_gear)
             if single:
                 notes.append(f"gear {gear}{label}: {single} window(s) with a steady stretch only before the ramp: "

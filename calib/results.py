@@ -177,6 +177,10 @@ class GearInertia:
             J_E domega_E/dt, J_E of ``InertiaCalibration.engine_inertia_kg_m2``): the parts behind
             the engine reflected to the wheel [kg]; NaN when J_E was not calibrated.
         std_engine_out_kg: its standard error [kg]. r_squared_engine_out: its R^2 [1].
+        equivalent_mass_per_kg: d m_eq / d m [1] from runs at two or more masses: a loss that grows
+            with the transmitted torque makes the equivalent mass grow with the vehicle mass,
+            m_eq(m) = equivalent_mass_kg + equivalent_mass_per_kg (m - reference_mass_kg); 0 when the
+            runs were at one mass. equivalent_mass_engine_out_per_kg: the same for the engine-out mass.
     """
 
     gear: int
@@ -189,6 +193,8 @@ class GearInertia:
     equivalent_mass_engine_out_kg: float = float("nan")
     std_engine_out_kg: float = float("nan")
     r_squared_engine_out: float = float("nan")
+    equivalent_mass_per_kg: float = 0.0
+    equivalent_mass_engine_out_per_kg: float = 0.0
 
     def equivalent_inertia_kg_m2(self, tire_effective_radius_m: float) -> float:
         """J_eq = m_eq r_eff^2 [kg m^2]."""

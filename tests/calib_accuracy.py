@@ -75,6 +75,9 @@ def report(name: str, sheet, friction_logs, inertia_logs, truth) -> None:
             cells.append(f"gear {gear.gear} {value:6.1f} ± {getattr(gear, std_field):4.1f} kg vs {expected:6.1f} "
                          f"({100 * (value / expected - 1):+5.1f} %)")
         print(f"equivalent mass {label}: " + "; ".join(cells))
+    print("d m_eq / d m (lumped, engine-out) vs the mesh loss mu/(1-mu): " + "; ".join(
+        f"gear {g.gear} {g.equivalent_mass_per_kg:+.4f}, {g.equivalent_mass_engine_out_per_kg:+.4f} vs "
+        f"{truth['inertia'][str(g.gear)].get('torque_loss_mass_factor', float('nan')):.4f}" for g in calibration.gears))
     true_inertia = truth["inertia"]["1"].get("engine_inertia_kg_m2", 0.21)
     print(f"engine inertia J_E {calibration.engine_inertia_kg_m2:.4f} ± {calibration.engine_inertia_std_kg_m2:.4f} "
           f"kg m^2 vs {true_inertia} ({100 * (calibration.engine_inertia_kg_m2 / true_inertia - 1):+.1f} %), torque "

@@ -67,8 +67,8 @@ def test_inertia_cli(friction_run: tuple[Path, dict], truth: dict, samples_dir: 
                      capsys: pytest.CaptureFixture[str]) -> None:
     out, _ = friction_run
     status = main(["inertia", str(samples_dir / "manifest.csv"), "--vehicle", str(samples_dir / "vehicle.toml"),
-                   "--friction", str(out / "friction.toml"), "--mass", "1810", "-o", str(out / "inertia.toml"),
-                   "--json"])
+                   "--friction", str(out / "friction.toml"), "-o", str(out / "inertia.toml"),
+                   "--json"])  # test masses from the manifest: runs at 1810 kg and with 500 kg of ballast
     assert status == 0
     summary = json.loads(capsys.readouterr().out)
     calibration = InertiaCalibration.from_dict(read_toml(out / "inertia.toml"))

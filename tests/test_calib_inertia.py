@@ -84,3 +84,22 @@ def test_no_window_or_missing_gear_is_a_clear_error(lagged_logs: list[LogInput])
     cruise_only = [LogInput(lagged_logs[0].frame.iloc[:250], "lead", MASS_KG)]  # the steady lead-in only
     with pytest.raises(CalibrationError, match="no constant-acceleration window"):
         calibrate_inertia(cruise_only, SHEET, FRICTION, torque_lag_s=0.0)
+
+
+def test_referenced_regression_separates_rotating_mass_and_torque_loss() -> None:
+    # Reference: exact window means T_I / r = (m_eq + kappa (m - m_ref)) a at two masses, m_eq = 140 kg
+    # and kappa = 0.027 (a 2.6 % mesh loss, mu / (1 - mu)); recovered to rounding.  At one mass the
+    # same data give the slope through the origin and kappa 0.
+    from calib.inertia import regress_inertia_referenced
+
+    windows = []
+    for mass in (1810.0, 2310.0):
+        for acceleration in (0.5, 0.8, 1.1):
+            force = (140.0 + 0.027 * (mass - 1810.0)) * acceleration
+            segment = Segment("constant_accel", f"{mass}-{acceleration}", 0.0, 8.0, 2, False, 1, 10.0)
+            windows.append(InertiaWindow(segment, mass, acceleration, force, 10.0, n_references=2))
+    fit = regress_inertia_referenced(windows, 2, reference_mass_kg=1810.0)
+    assert fit.equivalent_mass_kg == pytest.approx(140.0, rel=1e-9)
+    assert fit.mass_slope == pytest.approx(0.027, rel=1e-9)
+    single = regress_inertia_referenced(windows[:3], 2, reference_mass_kg=1810.0)
+    assert single.equivalent_mass_kg == pytest.approx(140.0, rel=1e-9) and single.mass_slope == 0.0

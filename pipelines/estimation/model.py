@@ -197,6 +197,10 @@ class ModelOptions:
         engine_inertia_kg_m2: J_E of eq. 1 [kg m^2]: when given, ``T_Eout = T_Ein - J_E dw_E/dt``
             explicitly (and ``rotating_mass_kg`` must then be the engine-out equivalent mass);
             None: the engine's inertia stays lumped in the calibration's equivalent mass.
+        rotating_mass_per_kg: per gear, d m_eq / d m [1] going with ``rotating_mass_kg`` (the
+            equivalent mass at the inertia calibration's reference mass); None: the inertia
+            calibration's ``equivalent_mass_per_kg``.  m_eq(m) = m_eq + kappa (m - m_ref): the
+            kappa m a_x part moves to the mass side of eq. 5.
     """
 
     filter_cutoff_hz: float = 2.0
@@ -207,6 +211,7 @@ class ModelOptions:
     rotating_mass_kg: tuple[tuple[int, float], ...] | None = None
     inertia_intercept_N: tuple[tuple[int, float], ...] | None = None
     engine_inertia_kg_m2: float | None = None
+    rotating_mass_per_kg: tuple[tuple[int, float], ...] | None = None
 
 
 def build_regression(
@@ -259,6 +264,7 @@ def build_regression(
     equivalent_mass = np.full(len(df), np.nan)
     friction_force = np.full(len(df), np.nan)
     intercept = np.zeros(len(df))
+    mass_slope = np.zeros(len(df))
     calibrated_friction = {entry.gear for entry in friction.gears}
     calibrated_inertia = {entry.gear for entry in inertia.gears}
     for g in np.unique(gear):
@@ -267,8 +273,12 @@ def build_regression(
         rows = gear == g
         overall[rows] = sheet.overall_ratio(int(g))
         equivalent_mass[rows] = inertia.equivalent_mass(int(g))
+        mass_slope[rows] = getattr(inertia.gear_inertia(int(g)), "equivalent_mass_per_kg", 0.0)
         if options.rotating_mass_kg is not None:
             equivalent_mass[rows] = dict(options.rotating_mass_kg).get(int(g), np.nan)
+            mass_slope[rows] = dict(options.rotating_mass_per_kg or ()).get(int(g), 0.0)
+        # m_eq(m) = m_eq + kappa (m - m_ref): the constant part here, kappa m a_x on the mass side
+        equivalent_mass[rows] -= mass_slope[rows] * inertia.reference_mass_kg
         if options.inertia_intercept_N is not None:
             intercept[rows] = dict(options.inertia_intercept_N).get(int(g), 0.0)
         friction_force[rows] = friction.friction_force(int(g), speed[rows])
@@ -313,8 +323,8 @@ def build_regression(
             "aero_force_N": aero,
             "rolling_per_kg_mps2": rolling_per_kg,
             "force_N": force,
-            "regressor_mps2": accelerometer + rolling_per_kg,
-            "wheel_regressor_mps2": wheel_acceleration + rolling_per_kg,
+            "regressor_mps2": accelerometer + rolling_per_kg + mass_slope * wheel_acceleration,
+            "wheel_regressor_mps2": wheel_acceleration * (1.0 + mass_slope) + rolling_per_kg,
         },
         index=df.index,
     )

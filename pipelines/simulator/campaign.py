@@ -5,7 +5,8 @@ to 2 m/s, each run driven in both directions so that grade and wind cancel in pa
 order: the pair average of aero keeps ``C w^2`` in A, at most about 2.5 N):
 - coast-downs in neutral from ~115 to ~15 km/h (SAE J2263 style), three pairs;
 - steady cruise in each gear at three speeds (``truth.CRUISE_SPEEDS_KMH``), both directions;
-- constant-acceleration runs in gears 1-3 at the reference mass, three rates each.
+- constant-acceleration runs in gears 1-3, three rates each, at the reference mass and with 500 kg
+  of ballast.
 Mass-estimation drives on public roads (grade up to 3 %, wind up to 3 m/s, random per run):
 - launches from standstill with a step of throttle at extra loads 0/300/500 kg with 4/6/4 runs (the
   paper's Table 2) and 150/700 kg with 3 each;
@@ -39,6 +40,9 @@ from .vehicle import TrueVehicle, default_vehicle
 MANIFEST_COLUMNS = ("log", "manoeuvre", "extra_load_kg", "true_mass_kg", "truth", "seed")
 CAMPAIGN_START_TIME = 1780300800.0  # 2026-06-01T08:00:00Z [s since the epoch]: fixed, so files are reproducible
 LOG_SPACING_S = 900.0  # [s] start-time spacing between consecutive logs
+# Constant-acceleration runs at the reference mass and with 500 kg of weighed ballast: two masses
+# separate the rotating parts from the loss that grows with the transmitted torque (calib inertia).
+CONSTANT_ACCEL_LOADS_KG = (0.0, 500.0)
 TABLE2_LAUNCHES = {0.0: 4, 300.0: 6, 500.0: 4}
 EXTRA_LAUNCHES = {150.0: 3, 700.0: 3}
 URBAN_LOADS = (0.0, 150.0, 300.0, 500.0, 700.0)
@@ -92,12 +96,16 @@ def plan_campaign(small: bool = False) -> list[LogPlan]:
                 add(f"cruise_g{gear}_{speed:.0f}kmh_{label}", "cruise", 0.0, fmt,
                     {"gear": gear, "speed_mps": speed / 3.6, "direction": direction,
                      "duration_s": 10.0 if small else 12.0}, ("pair", f"cruise{gear}_{speed:.0f}"))
-    for gear, (v0, v1) in CONSTANT_ACCEL_SPEEDS_KMH.items():
-        rates = CONSTANT_ACCEL_RATES_MPS2[gear][1:2] if small else CONSTANT_ACCEL_RATES_MPS2[gear]
-        for rate in rates:
-            add(f"constaccel_g{gear}_{rate:.2f}mps2".replace(".", "p"), "constant_accel", 0.0, ("blf",),
-                {"gear": gear, "acceleration_mps2": rate, "start_speed_mps": v0 / 3.6, "end_speed_mps": v1 / 3.6},
-                ("pair", f"accel{gear}_{rate}"))
+    def constant_accelerations(load: float) -> None:
+        for gear, (v0, v1) in CONSTANT_ACCEL_SPEEDS_KMH.items():
+            rates = CONSTANT_ACCEL_RATES_MPS2[gear][1:2] if small else CONSTANT_ACCEL_RATES_MPS2[gear]
+            for rate in rates:
+                suffix = f"_{load:.0f}kg" if load else ""
+                add(f"constaccel_g{gear}_{rate:.2f}mps2".replace(".", "p") + suffix, "constant_accel", load, ("blf",),
+                    {"gear": gear, "acceleration_mps2": rate, "start_speed_mps": v0 / 3.6,
+                     "end_speed_mps": v1 / 3.6}, ("pair", f"accel{gear}_{rate}{suffix}"))
+
+    constant_accelerations(0.0)
     launches = {0.0: 2, 300.0: 2, 500.0: 2} if small else {**TABLE2_LAUNCHES, **EXTRA_LAUNCHES}
     for load in sorted(launches):
         for run in range(launches[load]):
@@ -105,6 +113,8 @@ def plan_campaign(small: bool = False) -> list[LogPlan]:
             add(f"launch_{load:.0f}kg_{run + 1}", "launch", load, formats, {})
     for load in ((0.0, 500.0) if small else URBAN_LOADS):
         add(f"urban_{load:.0f}kg", "urban", load, ("blf",), {"duration_s": 60.0 if small else 150.0})
+    for load in () if small else CONSTANT_ACCEL_LOADS_KG[1:]:  # last: the other logs keep their seeds
+        constant_accelerations(load)
     return plans
 
 

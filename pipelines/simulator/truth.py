@@ -20,7 +20,9 @@ Never read by the pipeline; only tests and the accuracy report compare with it.
   ``equivalent_mass_kg`` with T_E = T_Ein (the engine's inertia lumped in, the paper's eq. 7 as
   a log allows it), ``equivalent_mass_engine_out_kg`` with the true T_Eout = T_Ein - J_E
   domega_E/dt of eq. 1 (the parts behind the engine, including the mesh loss that grows with the
-  transmitted torque), and ``rigid_rotating_mass_kg`` (the rotating parts alone, no loss).  The
+  transmitted torque), and ``rigid_rotating_mass_kg`` (the rotating parts alone, no loss);
+  ``torque_loss_mass_factor`` = mu / (1 - mu) of the gear's mesh loss, the growth of the equivalent
+  mass with the vehicle's mass (d m_eq / d m) that runs at one mass cannot see.  The
   true J_E is ``engine_inertia_kg_m2``.  Earlier versions started the windows 1 s into the ramp,
   inside the gear-1 transient where T_I is not proportional to a (gear 1 lumped 296 kg there,
   533 kg on the steady part; engine-out 236 vs 253 kg).
@@ -216,6 +218,10 @@ def inertia_truth(vehicle: TrueVehicle) -> dict[str, dict[str, float]]:
         out[str(gear)] = {"equivalent_mass_kg": float(a @ np.concatenate(residuals) / (a @ a)),
                           "equivalent_mass_engine_out_kg": float(a @ np.concatenate(residuals_out) / (a @ a)),
                           "rigid_rotating_mass_kg": _rigid_equivalent_mass(vehicle, gear),
+                          # d m_eq / d m of the mesh loss mu |T_in|: it takes mu / (1 - mu) of the force
+                          # that accelerates the car (what calib's runs at two masses estimate)
+                          "torque_loss_mass_factor": float(vehicle.transmission.mesh_loss_fraction[gear - 1]
+                                                           / (1.0 - vehicle.transmission.mesh_loss_fraction[gear - 1])),
                           "engine_inertia_kg_m2": float(vehicle.engine.inertia_kg_m2)}
     return out
 

@@ -180,8 +180,7 @@ def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleD
     """
     usable = []
     for source, frame in logs:
-        samples = engine_inertia_samples(frame, sheet, torque_gain, 0.0, source)
-        x = samples.engine_acceleration_rad_s2
+        x = engine_inertia_samples(frame, sheet, torque_gain, 0.0, source).engine_acceleration_rad_s2
         if x.size >= min_samples and np.ptp(x) >= min_acceleration_span_rad_s2:
             usable.append((source, frame))
     if not usable:

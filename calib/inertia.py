@@ -317,8 +317,14 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
             noise = float(np.nanstd(np.diff(difference))) / np.sqrt(2.0)
             if abs(change) > 3.0 * noise * np.sqrt(1.0 / ok.sum() + 1.0 / grade.n_samples):
                 force -= mass_kg * change
-    return InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])), force, float(np.mean(speed[ok])),
-                         *samples, n_references=0 if grade is None else len(grade.speed_mps))
+    window = InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])), force, float(np.mean(speed[ok])),
+                           n_references=0 if grade is None else len(grade.speed_mps))
+    if samples:
+        from dataclasses import replace
+
+        window = replace(window, sample_acceleration_mps2=samples[0], sample_force_N=samples[1],
+                         sample_speed_step_mps=samples[2])
+    return window
 
 
 # --------------------------------------------------------------------------- regression

@@ -280,7 +280,7 @@ def accelerometer_bias_std(friction: FrictionCalibration, fallback_mps2: float =
              getattr(friction, "accelerometer_offset_log_std_mps2", float("nan"))]
     if not all(np.isfinite(parts)):
         return fallback_mps2
-    return float(np.hypot(*parts))
+    return float(np.hypot(parts[0], parts[1]))
 
 
 @dataclass(frozen=True)

@@ -162,3 +162,57 @@ def test_bias_sensitivity_is_the_least_squares_derivative() -> None:
     analytic = (y.sum() * (x @ x) - 2 * (x @ y) * x.sum()) / (x @ x) ** 2
     assert replay.estimate("paper").mass_per_accelerometer_bias_kg_per_mps2 == pytest.approx(analytic, rel=0.01)
     assert replay.estimate("paper").systematic_std_kg > 0
+
+
+def test_calibrated_accelerometer_offset_is_subtracted(campaign) -> None:
+    # Reference: the same log with its accelerometer shifted by 0.05 m/s^2 and that offset in the
+    # friction calibration gives the estimate of the unshifted log (the shift is subtracted before
+    # the filter, which is linear): equal to 1e-9.
+    from dataclasses import replace
+
+    _, logs, _ = campaign
+    vehicle = SyntheticVehicle(mass_kg=2110.0)
+    friction, inertia = vehicle.friction_calibration(), vehicle.inertia_calibration()
+    log = logs["launch_300_0.log"]
+    shifted = log.assign(longitudinal_acceleration=log["longitudinal_acceleration"] + 0.05)
+    config = ReplayConfig(estimators=("paper",))
+    plain = replay_log("a", log, SHEET, friction, inertia, config).estimate("paper").mass_kg
+    corrected = replay_log("b", shifted, SHEET, replace(friction, accelerometer_offset_mps2=0.05), inertia,
+                           config).estimate("paper").mass_kg
+    assert corrected == pytest.approx(plain, rel=1e-9)
+    # the bias std of the total uncertainty comes from the calibration when it has one
+    from pipelines.replay import accelerometer_bias_std
+
+    assert accelerometer_bias_std(friction) == 0.03
+    assert accelerometer_bias_std(replace(friction, accelerometer_offset_std_mps2=0.003,
+                                          accelerometer_offset_log_std_mps2=0.004)) == pytest.approx(0.005)
+
+
+def test_engine_inertia_and_masses_come_from_the_inertia_calibration(campaign) -> None:
+    # Reference: eq. 1 explicit with the calibration's J_E, engine-out mass and kappa, by hand:
+    # inertia force = (m_eo - kappa m_ref) a_x and the mass side gains kappa a_x; "lumped" keeps the
+    # lumped mass and no J_E.
+    from dataclasses import replace
+
+    _, logs, _ = campaign
+    vehicle = SyntheticVehicle(mass_kg=2110.0)
+    friction, lumped = vehicle.friction_calibration(), vehicle.inertia_calibration()
+    gears = tuple(replace(g, equivalent_mass_engine_out_kg=0.5 * g.equivalent_mass_kg,
+                          equivalent_mass_engine_out_per_kg=0.02) for g in lumped.gears)
+    explicit = replace(lumped, gears=gears, engine_inertia_kg_m2=0.2, engine_torque_lag_s=0.0)
+    log = logs["launch_300_0.log"]
+    replay = replay_log("a", log, SHEET, friction, explicit, ReplayConfig(estimators=("paper",)))
+    assert replay.engine_inertia_kg_m2 == 0.2 and replay.torque_lag_s == 0.0
+    trace = replay.trace[replay.trace["gated"]]
+    gear = int(trace["gear"].iloc[0])
+    rows = trace[trace["gear"] == gear]
+    entry = explicit.gear_inertia(gear)
+    expected = (entry.equivalent_mass_engine_out_kg - 0.02 * explicit.reference_mass_kg) * rows["wheel_acceleration_mps2"]
+    assert np.allclose(rows["inertia_force_N"], expected, rtol=1e-9)
+    assert np.allclose(rows["regressor_mps2"] - rows["wheel_regressor_mps2"],
+                       rows["accelerometer_mps2"] - rows["wheel_acceleration_mps2"], atol=1e-12)
+    as_lumped = replay_log("a", log, SHEET, friction, explicit, ReplayConfig(estimators=("paper",),
+                                                                             engine_inertia="lumped"))
+    assert np.isnan(as_lumped.engine_inertia_kg_m2)
+    rows = as_lumped.trace[as_lumped.trace["gated"] & (as_lumped.trace["gear"] == gear)]
+    assert np.allclose(rows["inertia_force_N"], entry.equivalent_mass_kg * rows["wheel_acceleration_mps2"], rtol=1e-9)

@@ -161,7 +161,8 @@ def main() -> int:
     print(f"local cluster, {args.workers} wk : {parallel_rate:6.2f} logs/s  ({parallel.wall_seconds:.1f} s; "
           f"cluster start-up {startup_s:.1f} s apart)")
     print(f"speed-up            : {speedup:.2f}x  (target >= 1.7x on 2 cores); estimates identical: {identical}")
-    print(f"control (CPU burn)  : {max(control_ratios):.2f}x best round: what the shared machine offered")
+    print(f"control (CPU burn)  : {max(control_ratios):.2f}x best round: what the shared machine offered; "
+          f"the replay reached {speedup / max(control_ratios):.0%} of it")
     # the Parquet cache: what a re-run with new calibration pays instead of decoding
     from logtools.cache import SignalCache
 

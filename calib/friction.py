@@ -513,6 +513,7 @@ class CruiseMeasurement:
     grade_force_N: float
     friction_N: float
     std_N: float
+    torque_ratio: float = float("nan")
 
 
 def measure_cruise(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, road_load: RoadLoad,
@@ -538,8 +539,10 @@ def measure_cruise(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
         if np.any(np.isfinite(accelerometer)):
             grade = mass_kg * float(np.nanmean(accelerometer) - np.nanmean(derivative[inside]))
     independent = max(1.0, segment.duration_s / 1.0)  # torque and speed wander with ~1 s correlation
+    ratio = converter_torque_ratio(frame, sheet)[inside][ok]
     return CruiseMeasurement(segment, mass_kg, float(np.mean(v[ok])), total, road, acceleration_force, grade,
-                             total - road - acceleration_force, float(np.std(drive[ok]) / np.sqrt(independent)))
+                             total - road - acceleration_force, float(np.std(drive[ok]) / np.sqrt(independent)),
+                             float(np.nanmean(ratio)) if np.any(np.isfinite(ratio)) else float("nan"))
 
 
 def _speed_groups(speeds: np.ndarray, tolerance_mps: float) -> list[np.ndarray]:
@@ -627,12 +630,14 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
             # The torque gain's uncertainty scales the whole eq. 6 force.
             gain_var = (torque_gain_std * float(np.mean([m.total_resistance_N for m in members]))) ** 2
             std = float(np.sqrt(scatter ** 2 + road_var + grade_var + gain_var))
-            points.append((speed, force, std, len(members), sum(m.segment.duration_s for m in members)))
+            ratios = [m.torque_ratio for m in members if np.isfinite(m.torque_ratio)]
+            points.append((speed, force, std, len(members), sum(m.segment.duration_s for m in members),
+                           float(np.mean(ratios)) if ratios else float("nan")))
             details.append(GearFrictionDetail(gear, speed, force, std, len(members), handling))
         gears.append(GearFriction(
             gear=gear, speed_mps=tuple(p[0] for p in points), force_N=tuple(p[1] for p in points),
             std_N=tuple(p[2] for p in points), n_segments=int(sum(p[3] for p in points)),
-            duration_s=float(sum(p[4] for p in points))))
+            duration_s=float(sum(p[4] for p in points)), torque_ratio=tuple(p[5] for p in points)))
     return gears, details
 
 

@@ -279,7 +279,8 @@ def steady_stretches(frame: pd.DataFrame, sheet: VehicleDataSheet, criteria: Seg
 
 def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
                    mass_kg: float, torque_lag_s: float = 0.0, grade: GradeReference | None = None,
-                   criteria: SegmentCriteria | None = None, engine_inertia_kg_m2: float = 0.0) -> InertiaWindow:
+                   criteria: SegmentCriteria | None = None, engine_inertia_kg_m2: float = 0.0,
+                   engine_drag_Nm: float = 0.0) -> InertiaWindow:
     """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window.
 
     a_x is the free-axle wheel-speed derivative.  With a ``grade`` reference from the same log,
@@ -287,6 +288,9 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     (accelerometer - dv/dt) from the reference (so the accelerometer's bias cancels) when that
     change exceeds the accelerometer's noise.  ``engine_inertia_kg_m2`` > 0 [kg m^2] makes eq. 1
     explicit (T_Eout = T_Ein - J_E domega_E/dt): T_I is then the torque of the parts behind the engine.
+    ``engine_drag_Nm`` [N m]: the engine-side drag before the converter (oil pump, T_0 of the J_E
+    fit), multiplied by R_TC(SR) like the torque; the friction holds it at the cruises' R_TC, so
+    T_0 (R_TC - R_TC,cruise(v)) i / r is taken off the drive force (with the friction's R_TC known).
     """
     criteria = criteria or SegmentCriteria()
     time = np.asarray(frame.index, dtype=float)
@@ -295,6 +299,14 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
     drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s, friction.engine_torque_gain,
                               engine_inertia_kg_m2, criteria.derivative_window_s)
+    if engine_drag_Nm:
+        entry = friction.gear_friction(segment.gear)
+        if len(entry.torque_ratio) == len(entry.speed_mps) and np.all(np.isfinite(entry.torque_ratio)):
+            from calib.friction import converter_torque_ratio
+
+            cruise_ratio = np.interp(np.nan_to_num(speed), entry.speed_mps, entry.torque_ratio)
+            drive = drive - engine_drag_Nm * (converter_torque_ratio(frame, sheet) - cruise_ratio) \
+                * sheet.overall_ratio(segment.gear) / sheet.tire_effective_radius_m
     resistance = friction.total_resistance(segment.gear, np.nan_to_num(speed), mass_kg)
     torque = inertia_torque(drive, resistance, mass_kg, acceleration, sheet.tire_effective_radius_m)
     ok = inside & np.isfinite(torque) & np.isfinite(acceleration)
@@ -601,7 +613,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                      f"speed {engine_fit.engine_torque_lag_s * 1000:+.0f} ms")
         engine_windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg,
                                          engine_fit.engine_torque_lag_s, reference, criteria,
-                                         engine_fit.engine_inertia_kg_m2)
+                                         engine_fit.engine_inertia_kg_m2, float(np.mean(engine_fit.offsets_Nm)))
                           for log, segment, reference in found_windows]
         engine_regressions = {r.gear: r for r in _regressions(engine_windows, wanted, anchored, min_windows, notes,
                                                                " (engine-out)", reference_mass)}
@@ -616,7 +628,8 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),
         engine_inertia_kg_m2=engine_fit.engine_inertia_kg_m2 if engine_fit else nan,
         engine_inertia_std_kg_m2=engine_fit.std_kg_m2 if engine_fit else nan,
-        engine_torque_lag_s=engine_fit.engine_torque_lag_s if engine_fit else 0.0)
+        engine_torque_lag_s=engine_fit.engine_torque_lag_s if engine_fit else 0.0,
+        engine_drag_Nm=float(np.mean(engine_fit.offsets_Nm)) if engine_fit else 0.0)
     return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes),
                          engine_fit, tuple(engine_regressions.values()))
 

@@ -69,6 +69,8 @@ class GearFriction:
         force_N: friction loss at those speeds [N].
         std_N: its standard error [N].
         n_segments: cruise segments used. duration_s: their total time [s].
+        torque_ratio: the converter's R_TC in those cruises [1] (1 locked), per speed: the friction
+            contains the engine-side drag (oil pump) multiplied by it; empty if unknown.
     """
 
     gear: int
@@ -77,6 +79,7 @@ class GearFriction:
     std_N: tuple[float, ...]
     n_segments: int = 0
     duration_s: float = 0.0
+    torque_ratio: tuple[float, ...] = ()
 
     def force(self, speed_mps: np.ndarray | float) -> np.ndarray:
         """Friction loss [N] at speed [m/s]: linear between measured speeds, held beyond them."""
@@ -148,6 +151,7 @@ class FrictionCalibration:
                     std_N=tuple(map(float, g["std_N"])),
                     n_segments=int(g.get("n_segments", 0)),
                     duration_s=float(g.get("duration_s", 0.0)),
+                    torque_ratio=tuple(map(float, g.get("torque_ratio", ()))),
                 )
                 for g in data.get("gear", [])
             )
@@ -216,6 +220,8 @@ class InertiaCalibration:
             (``calib.engine``); NaN when not calibrated. engine_inertia_std_kg_m2: its std.
         engine_torque_lag_s: delay of the torque signal behind the engine speed found with J_E [s];
             the torque lag to use with eq. 1 explicit (T_Eout, equivalent_mass_engine_out_kg).
+        engine_drag_Nm: T_0 of the J_E fit [N m]: the engine-side drag before the converter (the
+            transmission's oil pump), which the converter multiplies by R_TC like the engine torque.
     """
 
     gears: tuple[GearInertia, ...]
@@ -225,6 +231,7 @@ class InertiaCalibration:
     engine_inertia_kg_m2: float = float("nan")
     engine_inertia_std_kg_m2: float = float("nan")
     engine_torque_lag_s: float = 0.0
+    engine_drag_Nm: float = 0.0
 
     def gear_inertia(self, gear: int) -> GearInertia:
         for entry in self.gears:
@@ -254,6 +261,7 @@ class InertiaCalibration:
             "engine_inertia_kg_m2": self.engine_inertia_kg_m2,
             "engine_inertia_std_kg_m2": self.engine_inertia_std_kg_m2,
             "engine_torque_lag_s": self.engine_torque_lag_s,
+            "engine_drag_Nm": self.engine_drag_Nm,
             "gear": [_dataclass_dict(entry) for entry in self.gears],
             "source": [_dataclass_dict(source) for source in self.sources],
         }
@@ -271,6 +279,7 @@ class InertiaCalibration:
                 engine_inertia_kg_m2=float(data.get("engine_inertia_kg_m2", float("nan"))),
                 engine_inertia_std_kg_m2=float(data.get("engine_inertia_std_kg_m2", float("nan"))),
                 engine_torque_lag_s=float(data.get("engine_torque_lag_s", 0.0)),
+                engine_drag_Nm=float(data.get("engine_drag_Nm", 0.0)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{source}: not an inertia calibration ({exc})") from None

@@ -197,7 +197,8 @@ def replay_log(
         options = replace(options, engine_inertia_kg_m2=engine_inertia,
                           rotating_mass_kg=tuple((g.gear, g.equivalent_mass_engine_out_kg) for g in inertia.gears),
                           rotating_mass_per_kg=tuple((g.gear, getattr(g, "equivalent_mass_engine_out_per_kg", 0.0))
-                                                     for g in inertia.gears))
+                                                     for g in inertia.gears),
+                          engine_drag_Nm=getattr(inertia, "engine_drag_Nm", 0.0) or None)
     if config.torque_lag == "calibration":
         lag_s = inertia.engine_torque_lag_s if explicit else inertia.torque_lag_s
     elif config.torque_lag == "estimate":

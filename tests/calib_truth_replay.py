@@ -6,7 +6,8 @@ CAMPAIGN: a `pipelines simulate` folder; CALDIR: its `calib friction` / `calib i
 Prints the paper estimator's error of the average per load (launches only) three ways: with the
 calibration as calibrated, with the truth inertia (engine-out masses, kappa = mu/(1-mu), J_E 0.21,
 the true 15 ms torque lag behind the engine speed), and with truth friction and road load as well
-(and the true torque gain and accelerometer offset).  What is left with the truth is the eq. 1-5
+(and the true torque gain and accelerometer offset; the cruises' converter torque ratio and the
+engine-side drag T_0 stay the calibration's).  What is left with the truth is the eq. 1-5
 model against the plant, not the calibration.
 """
 
@@ -43,7 +44,8 @@ def main(campaign: Path, calibration: Path) -> None:
     road = truth["road_load"]
     true_friction = FrictionCalibration(
         RoadLoad(road["a_N"], road["b_N_per_mps"], road["c_N_per_mps2"], road["mass_kg"]),
-        tuple(GearFriction(int(g), tuple(d["speed_mps"]), tuple(d["force_N"]), tuple(0.0 for _ in d["force_N"]))
+        tuple(GearFriction(int(g), tuple(d["speed_mps"]), tuple(d["force_N"]), tuple(0.0 for _ in d["force_N"]),
+                           torque_ratio=friction.gear_friction(int(g)).torque_ratio)  # the cruises' R_TC, measured
               for g, d in truth["friction"].items()),
         engine_torque_gain=truth["sensor"]["engine_torque_gain"],
         accelerometer_offset_mps2=truth["sensor"]["accelerometer_offset_mps2"])

@@ -216,3 +216,29 @@ def test_engine_inertia_and_masses_come_from_the_inertia_calibration(campaign) -
     assert np.isnan(as_lumped.engine_inertia_kg_m2)
     rows = as_lumped.trace[as_lumped.trace["gated"] & (as_lumped.trace["gear"] == gear)]
     assert np.allclose(rows["inertia_force_N"], entry.equivalent_mass_kg * rows["wheel_acceleration_mps2"], rtol=1e-9)
+
+
+def test_engine_side_drag_goes_through_the_converter(campaign) -> None:
+    # Reference: by hand, the oil pump's drag T_0 is multiplied by R_TC like the engine torque and the
+    # friction holds it at the cruises' R_TC: traction falls by T_0 (R_TC(SR) - R_TC,cruise) i / r,
+    # before the same low-pass filter (linear), so the filtered difference is that, filtered.
+    from dataclasses import replace
+
+    from pipelines.estimation.model import ModelOptions, build_regression, lowpass
+
+    _, logs, _ = campaign
+    vehicle = SyntheticVehicle(mass_kg=2110.0)
+    friction, inertia = vehicle.friction_calibration(), vehicle.inertia_calibration()
+    friction = replace(friction, gears=tuple(replace(g, torque_ratio=tuple(1.0 for _ in g.speed_mps))
+                                             for g in friction.gears))
+    log = logs["launch_300_0.log"]
+    plain = build_regression(log, SHEET, friction, inertia, ModelOptions())
+    dragged = build_regression(log, SHEET, friction, inertia, ModelOptions(engine_drag_Nm=2.0))
+    ratio = np.where(log["lockup_engaged"].to_numpy() > 0.5, 1.0,
+                     SHEET.torque_ratio(np.nan_to_num(plain["speed_ratio"].to_numpy())))
+    overall = np.array([SHEET.overall_ratio(int(g)) if g >= 1 else np.nan for g in plain["gear"]])
+    expected = lowpass(np.nan_to_num(2.0 * (ratio - 1.0) * overall / SHEET.tire_effective_radius_m), 100.0, 2.0)
+    ok = np.isfinite(plain["traction_force_N"]) & (plain["gear"] >= 1)
+    difference = (plain["traction_force_N"] - dragged["traction_force_N"])[ok]
+    assert np.allclose(difference, expected[ok], atol=1e-6)
+    assert difference.max() > 1.0  # the launch's converter multiplies: a real correction

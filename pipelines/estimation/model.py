@@ -197,6 +197,10 @@ class ModelOptions:
         engine_inertia_kg_m2: J_E of eq. 1 [kg m^2]: when given, ``T_Eout = T_Ein - J_E dw_E/dt``
             explicitly (and ``rotating_mass_kg`` must then be the engine-out equivalent mass);
             None: the engine's inertia stays lumped in the calibration's equivalent mass.
+        engine_drag_Nm: the engine-side drag before the converter, T_0 [N m] (oil pump, inertia
+            calibration): the converter multiplies it by R_TC(SR), and the friction calibration
+            holds it at the cruises' R_TC, so ``T_0 (R_TC - R_TC,cruise(v)) i / r`` is taken off the
+            traction force; None: not.
         rotating_mass_per_kg: per gear, d m_eq / d m [1] going with ``rotating_mass_kg`` (the
             equivalent mass at the inertia calibration's reference mass); None: the inertia
             calibration's ``equivalent_mass_per_kg``.  m_eq(m) = m_eq + kappa (m - m_ref): the
@@ -212,6 +216,7 @@ class ModelOptions:
     inertia_intercept_N: tuple[tuple[int, float], ...] | None = None
     engine_inertia_kg_m2: float | None = None
     rotating_mass_per_kg: tuple[tuple[int, float], ...] | None = None
+    engine_drag_Nm: float | None = None
 
 
 def build_regression(
@@ -265,6 +270,7 @@ def build_regression(
     friction_force = np.full(len(df), np.nan)
     intercept = np.zeros(len(df))
     mass_slope = np.zeros(len(df))
+    cruise_torque_ratio = np.full(len(df), np.nan)
     calibrated_friction = {entry.gear for entry in friction.gears}
     calibrated_inertia = {entry.gear for entry in inertia.gears}
     for g in np.unique(gear):
@@ -282,6 +288,10 @@ def build_regression(
         if options.inertia_intercept_N is not None:
             intercept[rows] = dict(options.inertia_intercept_N).get(int(g), 0.0)
         friction_force[rows] = friction.friction_force(int(g), speed[rows])
+        entry = friction.gear_friction(int(g))
+        cruise_ratio = getattr(entry, "torque_ratio", ())
+        if options.engine_drag_Nm and len(cruise_ratio) == len(entry.speed_mps) and np.all(np.isfinite(cruise_ratio)):
+            cruise_torque_ratio[rows] = np.interp(speed[rows], entry.speed_mps, cruise_ratio)
 
     speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
     wheel_acceleration = derivative(speed_filtered, time_s)
@@ -302,6 +312,11 @@ def build_regression(
         traction_raw = wheel_traction_force(engine_out, torque_ratio, overall, sheet.tire_effective_radius_m)
     else:
         raise ValueError(f"traction_source must be 'engine_torque' or 'converter', got {options.traction_source!r}")
+    if options.engine_drag_Nm:
+        # the oil pump's drag goes through the converter like the engine torque: R_TC T_0 at the
+        # wheels, held in the friction at the cruises' R_TC only
+        drag = options.engine_drag_Nm * (torque_ratio - cruise_torque_ratio) * overall / sheet.tire_effective_radius_m
+        traction_raw = traction_raw - np.nan_to_num(drag)
     traction = lowpass(traction_raw, sample_rate_hz, cutoff)
     inertia_force = rotating_inertia_force(equivalent_mass, wheel_acceleration) + intercept
     road = friction.road_load

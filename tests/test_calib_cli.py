@@ -74,8 +74,8 @@ def test_inertia_cli(friction_run: tuple[Path, dict], truth: dict, samples_dir: 
     calibration = InertiaCalibration.from_dict(read_toml(out / "inertia.toml"))
     assert [row["gear"] for row in summary["inertia"]] == [1, 2, 3]
     # Target of issue 4: 5 % of the truth sidecar per gear for the lumped equivalent mass (measured
-    # on the samples -3..+1 %); the engine-out one (eq. 1 explicit) has reached +7 % in gear 3 on the
-    # samples (README "Calibration"), so it is held at 8 % here.
+    # on the samples -2..+0.1 %); the engine-out one (eq. 1 explicit) is +5.9 % in gear 1 on the
+    # samples (two steady windows per mass, README "Calibration"), so it is held at 8 % here.
     for gear in (1, 2, 3):
         expected = truth["inertia"][str(gear)]
         assert calibration.equivalent_mass(gear) == pytest.approx(expected["equivalent_mass_kg"], rel=0.05)

@@ -154,3 +154,20 @@ def test_fresh_small_seed2_campaign_written_to_disk_calibrates(tmp_path: Path,
                  "-o", str(tmp_path / "inertia.toml")]) == 0
     capsys.readouterr()
     assert FrictionCalibration.from_dict(read_toml(tmp_path / "friction.toml")).gears
+
+
+def test_mass_option_is_the_base_mass_and_never_replaces_a_weighed_manifest_mass() -> None:
+    # Reference: the precedence documented in `calib inertia --help` (ballast runs keep their masses).
+    from test_contracts import SHEET
+
+    from calib.cli._common import InputLog, test_mass
+    from calib.vehicle import VehicleDataSheet
+
+    sheet = VehicleDataSheet.from_dict(SHEET)
+    weighed = InputLog(Path("a.blf"), {"true_mass_kg": "2312.5", "extra_load_kg": "500"})
+    ballast = InputLog(Path("b.blf"), {"true_mass_kg": "", "extra_load_kg": "500"})
+    bare = InputLog(Path("c.blf"))
+    assert test_mass(weighed, sheet, 1825.0) == 2312.5
+    assert test_mass(ballast, sheet, 1825.0) == 2325.0
+    assert test_mass(ballast, sheet, None) == sheet.nominal_mass_kg + 500.0
+    assert test_mass(bare, sheet, 1825.0) == 1825.0

@@ -48,8 +48,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signal-map", type=Path,
                         help="signal map TOML (default: signal_map.toml beside --vehicle, else beside the logs)")
     parser.add_argument("--mass", type=float, metavar="KG",
-                        help="test mass of every log [kg] (default: the manifest's true_mass_kg, else the data "
-                             "sheet's nominal mass plus the manifest's extra_load_kg)")
+                        help="weighed mass of the vehicle without extra load [kg] (default: the data sheet's "
+                             "nominal mass); a log's test mass is the manifest's true_mass_kg when it has one, "
+                             "else this mass plus the manifest's extra_load_kg")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="resampling rate of the logs [Hz]")
     parser.add_argument("--all-manoeuvres", action="store_true",
                         help="with a manifest, search every log, not only the calibration manoeuvres")
@@ -134,13 +135,16 @@ def load_vehicle(path: Path) -> VehicleDataSheet:
 
 
 def test_mass(log: InputLog, sheet: VehicleDataSheet, override: float | None) -> float:
-    """Test mass [kg]: --mass, else the manifest's weighed true_mass_kg, else nominal + extra load."""
-    if override is not None:
-        return float(override)
+    """Test mass [kg]: the manifest's weighed true_mass_kg, else the base mass plus the manifest's extra load.
+
+    The base mass is ``override`` (``--mass``, the weighed unloaded vehicle) or the data sheet's nominal
+    mass; it never replaces a manifest's weighed mass, so ballast runs keep their own masses.
+    """
     row = log.row or {}
     if row.get("true_mass_kg"):
         return float(row["true_mass_kg"])
-    return sheet.nominal_mass_kg + (float(row["extra_load_kg"]) if row.get("extra_load_kg") else 0.0)
+    base = sheet.nominal_mass_kg if override is None else float(override)
+    return base + (float(row["extra_load_kg"]) if row.get("extra_load_kg") else 0.0)
 
 
 def read_logs(logs: Sequence[InputLog], sheet: VehicleDataSheet, args: argparse.Namespace) -> list[LogInput]:

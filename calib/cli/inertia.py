@@ -41,7 +41,7 @@ def _do_inertia(args: argparse.Namespace) -> int:
     friction = FrictionCalibration.from_dict(read_toml(args.friction), source=str(args.friction))
     logs = _common.read_logs(inputs, sheet, args)
     sources = _common.source_files(inputs)
-    result = calibrate_inertia(logs, sheet, friction, mass_kg=args.mass, gears=args.gears,
+    result = calibrate_inertia(logs, sheet, friction, gears=args.gears,  # masses are per log (test_mass)
                                torque_lag_s=args.torque_lag, sources=sources)
     calibration = result.calibration
     data = calibration.to_dict()

@@ -245,3 +245,24 @@ def test_blf_writer_refuses_negative_times(tmp_path):
     with pytest.raises(LogFormatError, match=r"frame 0 at -0\.000034 s is before the log start"):
         write_frames(frames, tmp_path / "negative.blf")
     assert not (tmp_path / "negative.blf").exists()
+
+
+def test_gear1_long_runs_give_calib_inertia_a_reference_after_the_ramp():
+    """The plan's appended gear-1 runs (8 -> 30 km/h, 15 s hold) give calib inertia what the short
+    ones do not: a steady constant-acceleration window and a steady stretch after the ramp.
+    Reference: calib's own window and steady-stretch definitions (calib.segments, calib.inertia)."""
+    from calib.inertia import steady_stretches
+    from calib.segments import find_constant_accelerations
+    from pipelines.simulator.campaign import _streams, build_manoeuvre, campaign_vehicle
+
+    plans = [p for p in plan_campaign() if "_long" in p.stem]
+    assert len(plans) == 12 and plans[0].index == len(plan_campaign()) - 12  # appended: other logs keep seeds
+    plan = next(p for p in plans if p.stem == "constaccel_g1_0p80mps2_long_a")
+    vehicle = campaign_vehicle(1)
+    _, sensor_seed, _ = _streams(1, plan.index)
+    frame = simulate(vehicle, build_manoeuvre(plan, 1), plan.extra_load_kg, seed=sensor_seed, with_truth=False).sensors
+    windows, _ = find_constant_accelerations(frame, vehicle.data_sheet(), plan.stem)
+    assert [w.gear for w in windows] == [1] and windows[0].duration_s >= 3.0
+    stretches = [s for s in steady_stretches(frame, vehicle.data_sheet()) if s.gear == 1]
+    assert any(s.end_s <= windows[0].start_s for s in stretches)
+    assert any(s.start_s >= windows[0].end_s and s.duration_s >= 3.0 for s in stretches)

@@ -43,6 +43,15 @@ LOG_SPACING_S = 900.0  # [s] start-time spacing between consecutive logs
 # Constant-acceleration runs at the reference mass and with 500 kg of weighed ballast: two masses
 # separate the rotating parts from the loss that grows with the transmitted torque (calib inertia).
 CONSTANT_ACCEL_LOADS_KG = (0.0, 500.0)
+# Gear 1 again, as a test engineer repeats a gear whose runs are short: the 8 -> 30 km/h ramps of the
+# plan above are mostly the throttle step's converter transient (two steady windows per mass, the
+# 1.4 m/s^2 one none) and the driver is still creeping 6 s after them (no steady stretch after the
+# ramp, so calib inertia cannot take out the wind's drag change along it).  These ramps run to
+# 40 km/h (longer steady part) and hold the end speed 15 s (the driver settles: a reference
+# stretch after the ramp), at three rates, in both directions of the same road, at both masses.
+GEAR1_LONG_SPEEDS_KMH = (8.0, 30.0)
+GEAR1_LONG_RATES_MPS2 = (0.5, 0.8, 1.1)
+GEAR1_LONG_HOLD_S = 15.0
 TABLE2_LAUNCHES = {0.0: 4, 300.0: 6, 500.0: 4}
 EXTRA_LAUNCHES = {150.0: 3, 700.0: 3}
 URBAN_LOADS = (0.0, 150.0, 300.0, 500.0, 700.0)
@@ -115,6 +124,15 @@ def plan_campaign(small: bool = False) -> list[LogPlan]:
         add(f"urban_{load:.0f}kg", "urban", load, ("blf",), {"duration_s": 60.0 if small else 150.0})
     for load in () if small else CONSTANT_ACCEL_LOADS_KG[1:]:  # last: the other logs keep their seeds
         constant_accelerations(load)
+    for load in () if small else CONSTANT_ACCEL_LOADS_KG:  # appended after those, for the same reason
+        suffix = f"_{load:.0f}kg" if load else ""
+        for rate in GEAR1_LONG_RATES_MPS2:
+            for direction, label in ((1, "a"), (-1, "b")):
+                stem = f"constaccel_g1_{rate:.2f}mps2".replace(".", "p") + f"_long{suffix}_{label}"
+                add(stem, "constant_accel", load, ("blf",),
+                    {"gear": 1, "acceleration_mps2": rate, "start_speed_mps": GEAR1_LONG_SPEEDS_KMH[0] / 3.6,
+                     "end_speed_mps": GEAR1_LONG_SPEEDS_KMH[1] / 3.6, "hold_s": GEAR1_LONG_HOLD_S,
+                     "direction": direction}, ("pair", f"accel1long_{rate}{suffix}"))
     return plans
 
 

@@ -124,7 +124,8 @@ def pooled_early_errors(
         for log in logs:
             trace = traces[log]
             time_s = trace.index.to_numpy(dtype=float)
-            piece = trace[["force_N", "regressor_mps2", "wheel_regressor_mps2", "gated", "window"]].copy()
+            columns = ["force_N", "regressor_mps2", "wheel_regressor_mps2", "gated", "window"]
+            piece = trace[columns + (["speed_mps"] if "speed_mps" in trace.columns else [])].copy()
             piece.index = pd.Index(time_s - time_s[0] + offset_s, name="time_s")
             piece["window"] = np.where(piece["window"] >= 0, piece["window"] + window_offset, -1)
             window_offset = int(piece["window"].max()) + 1 if (piece["window"] >= 0).any() else window_offset

@@ -251,3 +251,42 @@ def test_calibrated_torque_gain_is_divided_out() -> None:
     regression = build_regression(df, SHEET, friction, vehicle.inertia_calibration())
     regression["gated"], regression["window"] = gate.passed, gate.window_id
     assert PaperEstimator().fit(regression).mass_kg_ == pytest.approx(2110.0, rel=1e-3)
+
+
+def _windows_on_different_grades(mass_kg: float = 2110.0, seed: int = 0) -> pd.DataFrame:
+    """Seven 1.6 s gated windows, each at nearly constant acceleration (1.4-1.9 m/s^2, +-0.1 ripple)
+    on its own road grade (-3 ... +3 %), with 10 s (100 m) of ungated driving between: eq. 5 exactly,
+    y = m (x_w + g sin(grade)) + noise, as the chained sample drives are."""
+    rng = np.random.default_rng(seed)
+    grades = np.array([-0.032, 0.005, -0.02, 0.019, 0.007, 0.0, 0.014])
+    pieces, start = [], 0.0
+    for window, grade in enumerate(grades):
+        n_gated, n_gap = 160, 1000
+        x = rng.uniform(1.4, 1.9) + 0.1 * np.sin(np.linspace(0, 3, n_gated))
+        y = mass_kg * (x + 9.80665 * np.sin(grade)) + rng.normal(0, 30, n_gated)
+        pieces.append(pd.DataFrame({"force_N": np.r_[y, np.zeros(n_gap)], "regressor_mps2": np.r_[x, np.zeros(n_gap)]
+                                    + np.r_[np.full(n_gated, 9.80665 * np.sin(grade)), np.zeros(n_gap)],
+                                    "wheel_regressor_mps2": np.r_[x, np.zeros(n_gap)],
+                                    "gated": np.r_[np.ones(n_gated, bool), np.zeros(n_gap, bool)],
+                                    "window": np.r_[np.full(n_gated, window), np.full(n_gap, -1)],
+                                    "speed_mps": np.full(n_gated + n_gap, 10.0)},
+                                   index=pd.Index(start + np.arange(n_gated + n_gap) / 100.0)))
+        start += (n_gated + n_gap) / 100.0
+    return pd.concat(pieces)
+
+
+def test_rls_grade_is_forgotten_between_windows_not_carried_into_the_mass() -> None:
+    # Reference: the synthetic windows' true mass 2110 kg and the RLS's own grade-blind start (least
+    # squares of the first second with grade 0, 1741 kg here: the first road is at -3.2 %).  The
+    # mass and grade regressors are nearly collinear in each window, so only the acceleration ripple
+    # tells them apart: with the grade forgotten at each window the estimate moves from the start
+    # toward the truth (1842 kg, seeds 0-3: 1801-1842); the grade carried from one window's road into
+    # the next (updates run on gated samples only) drove it away instead (1355 kg; -57 % on the
+    # samples' chained 300 kg drives).
+    regression = _windows_on_different_grades()
+    gated = regression[regression["gated"]].iloc[:100]
+    start = float(gated["force_N"] @ gated["wheel_regressor_mps2"] / (gated["wheel_regressor_mps2"] ** 2).sum())
+    reset = RLSEstimator(grade="estimate").fit(regression)
+    carried = RLSEstimator(grade="estimate", grade_memory_m=float("inf")).fit(regression)
+    assert start < reset.mass_kg_ < 2110.0
+    assert carried.mass_kg_ < start - 200.0

@@ -49,6 +49,17 @@ class RLSEstimator(MassEstimator):
         initial_mass_kg: starting estimate [kg] (None: the first window's least squares).
         initial_information_s: prior weight of the starting estimate, as seconds of data [s].
         independent_samples_per_s: independent samples per second after filtering [1/s], for the std.
+        grade_memory_m: in the ``"estimate"`` form, the road [m] over which the grade is taken as
+            the same: a gated window that starts more than this far from the previous gated sample
+            starts with the grade forgotten (its covariance back to the prior, its correlation with
+            the mass dropped; the mass information is kept).  The updates run only on gated samples,
+            so the grade forgetting counts gated samples, not the road between windows: without the
+            reset the grade of one drive (or of a window minutes earlier) is carried onto another
+            road, and with the two regressors nearly collinear in a constant-acceleration window the
+            mismatch goes into the mass (-57 % on the samples' chained 300 kg drives).  Windows of
+            one launch, a shift apart (10-20 m), keep their common grade, which is what separates it
+            from the mass.  ``inf`` never forgets.  Needs ``speed_mps`` in the regression; without
+            it, an ungated gap longer than ``grade_memory_m`` / 10 m/s counts as another road.
     """
 
     def __init__(
@@ -59,6 +70,7 @@ class RLSEstimator(MassEstimator):
         initial_mass_kg: float | None = None,
         initial_information_s: float = 0.01,
         independent_samples_per_s: float = 4.0,
+        grade_memory_m: float = 50.0,
     ) -> None:
         if grade not in ("estimate", "observer"):
             raise ValueError(f"grade must be 'estimate' or 'observer', got {grade!r}")
@@ -68,6 +80,7 @@ class RLSEstimator(MassEstimator):
         self.initial_mass_kg = initial_mass_kg
         self.initial_information_s = initial_information_s
         self.independent_samples_per_s = independent_samples_per_s
+        self.grade_memory_m = grade_memory_m
 
     @property
     def name(self) -> str:  # type: ignore[override]
@@ -96,9 +109,22 @@ class RLSEstimator(MassEstimator):
         inflation = 1.0 / (dt * self.independent_samples_per_s)
         # theta = [m, m g sin(grade)] [kg, N], phi = [x_w, 1]; P normalised (1 / information)
         theta = np.array([mass, 0.0])
-        p_matrix = np.diag([covariance, covariance * typical * 1e4])
+        grade_prior = covariance * typical * 1e4
+        p_matrix = np.diag([covariance, grade_prior])
         scale = 1.0 / np.sqrt([self.mass_forgetting, self.grade_forgetting])
+        if "speed_mps" in regression.columns:  # distance along the road [m], every sample (gated or not)
+            speed = np.nan_to_num(np.abs(regression["speed_mps"].to_numpy(dtype=float)))
+            distance = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(time_s))])
+        else:
+            distance = 10.0 * time_s
+        previous = None
         for i in rows:
+            if self.grade != "observer" and previous is not None \
+                    and distance[i] - distance[previous] > self.grade_memory_m:
+                # another stretch of road: the grade is unknown again, the mass information is kept
+                p_matrix[0, 1] = p_matrix[1, 0] = 0.0
+                p_matrix[1, 1] = grade_prior
+            previous = i
             if self.grade == "observer":
                 error = y[i] - x[i] * mass
                 mass, covariance = scalar_rls_step(mass, covariance, x[i], y[i], self.mass_forgetting)

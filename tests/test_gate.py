@@ -133,3 +133,20 @@ def test_config_errors_name_the_key() -> None:
     with pytest.raises(ConfigError, match="'engine_speed_min_rpm' is 'fast'"):
         GateConfig.from_dict({"gate": {"engine_speed_min_rpm": "fast"}})
     assert GateConfig.from_dict({"gate": {"gear_max": 2}}).gear_max == 2
+
+
+def test_steady_torque_condition_cuts_a_pedal_transient() -> None:
+    # Reference: a hand-made torque ramp of -80 N m/s for 1 s (samples 150-250) in a passing frame;
+    # with a 30 N m/s limit the centred 0.25 s mean of its derivative exceeds the limit there (and
+    # within the 12-sample half window around the ramp's ends), so the one window splits into the
+    # stretches before and after; disabled (0, the default) the frame passes whole.
+    frame = passing_frame()
+    torque = frame["engine_torque"].to_numpy(dtype=float).copy()
+    ramp = np.arange(400)
+    torque = torque + np.clip(-0.8 * (ramp - 150), -80.0, 0.0)  # -0.8 N m per 10 ms sample
+    frame["engine_torque"] = torque
+    assert evaluate_gate(frame).n_windows == 1
+    result = evaluate_gate(frame, GateConfig(engine_torque_rate_max_Nm_per_s=30.0))
+    assert result.n_windows == 2
+    assert not result.passed[160:240].any()
+    assert result.passed[:130].all() and result.passed[270:].all()

@@ -42,6 +42,11 @@ class GateConfig:
         min_window_s: shorter gated windows are dropped [s].
         stale_s: a continuous signal frozen at one exact value for longer than this is invalid [s];
             0 disables the check.
+        engine_torque_rate_max_Nm_per_s: steady torque: |d engine_torque / dt| (centred 0.25 s
+            mean) at most this [N m/s]; 0 (the default) disables it.  Eq. 1-5 are quasi-static in the
+            converter; through a pedal transient (the driver lifting right after a launch: torque
+            163 -> 64 N m in 1.2 s) the model misses the plant's tire force by 2-3 %, while held-throttle
+            launch windows stay below 9 N m/s (README "Replay").
     """
 
     gear_min: int = 1
@@ -55,6 +60,7 @@ class GateConfig:
     shift_lead_s: float = 0.3
     min_window_s: float = 1.0
     stale_s: float = 0.5
+    engine_torque_rate_max_Nm_per_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -211,6 +217,11 @@ def evaluate_gate(
     else:
         valid &= False
     conditions["valid_signals"] = valid
+    if config.engine_torque_rate_max_Nm_per_s > 0:
+        torque = pd.Series(column("engine_torque")).interpolate(limit_direction="both").to_numpy()
+        rate = np.gradient(torque, time_s) if n > 1 else np.zeros(n)
+        smoothed = pd.Series(rate).rolling(max(1, round(0.25 * sample_rate_hz)), center=True, min_periods=1).mean()
+        conditions["steady_torque"] = np.abs(smoothed.to_numpy()) <= config.engine_torque_rate_max_Nm_per_s
 
     raw = np.ones(n, dtype=bool)
     for mask in conditions.values():

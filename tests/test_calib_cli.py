@@ -73,14 +73,18 @@ def test_inertia_cli(friction_run: tuple[Path, dict], truth: dict, samples_dir: 
     summary = json.loads(capsys.readouterr().out)
     calibration = InertiaCalibration.from_dict(read_toml(out / "inertia.toml"))
     assert [row["gear"] for row in summary["inertia"]] == [1, 2, 3]
-    # Target of issue 4: 5 % of the truth sidecar per gear for the lumped equivalent mass (measured
-    # on the samples -2..+0.1 %); the engine-out one (eq. 1 explicit) is +5.9 % in gear 1 on the
-    # samples (two steady windows per mass, README "Calibration"), so it is held at 8 % here.
+    # Target of issue 4: 5 % of the truth sidecar per gear, for the lumped equivalent mass (measured
+    # on the samples -3.6 / -1.9 / +0.1 %) and the engine-out one (eq. 1 explicit, what the replay
+    # uses: +1.6 / +2.6 / +2.9 %, since the second block of gear-1 runs; it was +5.9 % in gear 1).
     for gear in (1, 2, 3):
         expected = truth["inertia"][str(gear)]
         assert calibration.equivalent_mass(gear) == pytest.approx(expected["equivalent_mass_kg"], rel=0.05)
         assert calibration.equivalent_mass_engine_out(gear) == pytest.approx(
-            expected["equivalent_mass_engine_out_kg"], rel=0.08)
+            expected["equivalent_mass_engine_out_kg"], rel=0.05)
+    # kappa (d m_eq / d m, engine-out) in gear 1 against the mesh loss mu / (1 - mu) = 0.031 of the
+    # truth sidecar: measured 0.027 on the samples; held to 0.3 of it (seeds 2-13: 0.015-0.030).
+    kappa = calibration.gear_inertia(1).equivalent_mass_engine_out_per_kg
+    assert kappa == pytest.approx(truth["inertia"]["1"]["torque_loss_mass_factor"], rel=0.3)
     # J_E against the hidden 0.21 kg m^2 (the truth sidecar's engine_inertia_kg_m2), 2 %
     assert calibration.engine_inertia_kg_m2 == pytest.approx(truth["inertia"]["1"]["engine_inertia_kg_m2"], rel=0.02)
     assert summary["engine_inertia_kg_m2"] == pytest.approx(calibration.engine_inertia_kg_m2)

@@ -119,6 +119,7 @@ def test_a_killed_worker_has_its_log_rerun_with_the_same_result(logs, serial_res
 
 
 def test_a_bad_log_is_reported_and_the_others_complete(logs, serial_results, tmp_path):
+    pytest.importorskip("distributed")  # the cluster extra: `pip install '.[cluster]'` (make test installs it)
     truncated = tmp_path / "truncated.blf"
     truncated.write_bytes(logs[0].read_bytes()[:5000])  # a log cut off mid-container
     missing = tmp_path / "absent.blf"

@@ -46,6 +46,7 @@ def campaign(samples_dir, tmp_path_factory):
 
 
 def test_replay_as_a_fleet_equals_the_replay_command(campaign):
+    pytest.importorskip("distributed")  # the cluster extra (make test installs it)
     out_command = campaign["folder"] / "command"
     with contextlib.redirect_stdout(io.StringIO()) as printed:
         status = pipelines_main(["replay", str(campaign["manifest"]), "--vehicle", str(campaign["vehicle"]),

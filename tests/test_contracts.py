@@ -54,3 +54,26 @@ def test_glossary_units_are_si() -> None:
     allowed = {"rad/s", "N*m", "1", "bool", "m/s", "m/s^2", "rad", "Pa"}
     assert {signal.unit for signal in GLOSSARY.values()} <= allowed
     assert np.all([signal.kind in ("continuous", "discrete") for signal in GLOSSARY.values()])
+
+
+def test_atomic_write_replaces_whole_file_with_ordinary_permissions(tmp_path) -> None:
+    import os
+    import stat
+
+    from logtools.io import atomic_write, atomic_write_text
+
+    target = tmp_path / "out.toml"
+    atomic_write_text(target, "first")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~umask
+
+    def crash(stream) -> None:
+        stream.write(b"half")
+        raise RuntimeError("crash while writing")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(target, crash)
+    # The old content survives a crash and no temporary file is left behind.
+    assert target.read_text() == "first"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.toml"]

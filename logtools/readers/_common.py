@@ -127,6 +127,36 @@ def _duplicate_mask_sorted(time_s, bus, frame_id, is_ext, is_fd, length, data):
     return mask
 
 
+# Text-log parsing pieces shared by the compiled ASC and candump parsers (inlined into them).
+# numba's cache does not see a change here: after editing these, delete the readers' __pycache__.
+_POWERS_OF_TEN = 10.0 ** np.arange(19)
+
+
+@numba.njit(cache=True, inline="always")
+def line_bounds(buf, start):
+    """(end of the line starting at byte ``start`` without its CR LF, start of the next line)."""
+    n = buf.size
+    end = start
+    while end < n and buf[end] != 10:
+        end += 1
+    e = end
+    if e > start and buf[e - 1] == 13:
+        e -= 1
+    return e, end + 1
+
+
+@numba.njit(cache=True, inline="always")
+def decimal_fraction(buf, p, e):
+    """(value of the digits at buf[p:e] read as 0.<digits>, position after them)."""
+    fi = 0
+    fd = 0
+    while p < e and 48 <= buf[p] <= 57:
+        fi = fi * 10 + (buf[p] - 48)
+        fd += 1
+        p += 1
+    return fi / _POWERS_OF_TEN[min(fd, 18)], p
+
+
 def finish(frames: Frames, path: Path, on_backwards: str, duplicates: str) -> Frames:
     """Enforce non-decreasing time (or sort and warn), count and optionally drop exact duplicates."""
     time_s = frames.time_s

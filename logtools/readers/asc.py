@@ -31,7 +31,14 @@ import numpy as np
 
 from logtools.errors import LogFormatError
 from logtools.frames import Frames
-from logtools.readers._common import check_options, finish, line_text, read_input
+from logtools.readers._common import (
+    check_options,
+    decimal_fraction,
+    finish,
+    line_bounds,
+    line_text,
+    read_input,
+)
 
 _EXPECTED = {
     1: "expected a header line (date, base, //, internal events logged, Begin/End TriggerBlock) or an event "
@@ -53,7 +60,6 @@ _KEYWORDS = ("//", "date", "base", "internal", "no internal", "begin", "end")
 _KEYWORD_BYTES = np.frombuffer("".join(_KEYWORDS).encode(), np.uint8)
 _KEYWORD_OFFSETS = np.cumsum([0] + [len(word) for word in _KEYWORDS]).astype(np.int64)
 
-_POWERS_OF_TEN = 10.0 ** np.arange(19)
 _DLC_TO_LENGTH = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64], np.int64)
 
 _MONTHS = {
@@ -138,13 +144,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
     while pos < n:
         line += 1
         start = pos
-        end = pos
-        while end < n and buf[end] != 10:
-            end += 1
-        nxt = end + 1
-        e = end
-        if e > start and buf[e - 1] == 13:
-            e -= 1
+        e, nxt = line_bounds(buf, start)
         p = _skip(buf, start, e)
         if p == e:
             pos = nxt
@@ -166,14 +166,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
             p += 1
         frac = 0.0
         if p < e and (buf[p] == 46 or buf[p] == 44):
-            p += 1
-            fi = 0
-            fd = 0
-            while p < e and 48 <= buf[p] <= 57:
-                fi = fi * 10 + (buf[p] - 48)
-                fd += 1
-                p += 1
-            frac = fi / _POWERS_OF_TEN[min(fd, 18)]
+            frac, p = decimal_fraction(buf, p + 1, e)
         if p < e and not _is_space(buf[p]):
             return k, remote, error_frames, other, 11, line, start
         stamp = whole + frac

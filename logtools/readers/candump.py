@@ -24,7 +24,14 @@ import numpy as np
 
 from logtools.errors import LogFormatError
 from logtools.frames import Frames
-from logtools.readers._common import check_options, finish, line_text, read_input
+from logtools.readers._common import (
+    check_options,
+    decimal_fraction,
+    finish,
+    line_bounds,
+    line_text,
+    read_input,
+)
 
 # Unix time of 1980-01-01: smaller first timestamps are a relative clock (candump -t d/z).
 _EPOCH_PLAUSIBLE_S = 315532800.0
@@ -44,7 +51,6 @@ _EXPECTED = {
 }
 
 
-_POWERS_OF_TEN = 10.0 ** np.arange(19)
 
 # Value of each byte as a hex digit, -1 if it is none (a table: no branches in the hot loop).
 _HEX_TABLE = np.full(256, -1, np.int16)
@@ -71,13 +77,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
     while pos < n:
         line += 1
         start = pos
-        end = pos
-        while end < n and buf[end] != 10:
-            end += 1
-        nxt = end + 1
-        e = end
-        if e > start and buf[e - 1] == 13:
-            e -= 1
+        e, nxt = line_bounds(buf, start)
         p = start
         while p < e and (buf[p] == 32 or buf[p] == 9):
             p += 1
@@ -97,14 +97,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
             return k, remote, error_frames, 2, line, start
         frac = 0.0
         if p < e and buf[p] == 46:
-            p += 1
-            fi = 0
-            fd = 0
-            while p < e and 48 <= buf[p] <= 57:
-                fi = fi * 10 + (buf[p] - 48)
-                fd += 1
-                p += 1
-            frac = fi / _POWERS_OF_TEN[min(fd, 18)]
+            frac, p = decimal_fraction(buf, p + 1, e)
         if p >= e or buf[p] != 41:
             return k, remote, error_frames, 3, line, start
         p += 1

@@ -137,49 +137,35 @@ def _walk(buf, start, k0, time_s, bus, frame_id, is_ext, is_fd, length, data):
             stamp_flags = _u32(buf, pos + 16)
             stamp = _u64(buf, pos + 24)
             scale = 1e-5 if stamp_flags == 1 else 1e-9
-            if obj_type == 1 or obj_type == 86:
-                if body + 16 > nxt:
-                    return k, objects, remote, error_frames, other, has_fd, 3, pos
-                if buf[body + 2] & 0x80:
-                    remote += 1
-                    pos = nxt
-                    continue
-                if fill:
+            # Smallest body of each object type: CAN_MESSAGE(2) 16, CAN_FD_MESSAGE 84, CAN_FD_MESSAGE_64 40.
+            fd_object = obj_type >= 100
+            if body + (16 if not fd_object else 84 if obj_type == 100 else 40) > nxt:
+                return k, objects, remote, error_frames, other, has_fd, 3, pos
+            if (_u32(buf, body + 12) & 0x10) if obj_type == 101 else (buf[body + 2] & 0x80):
+                remote += 1
+                pos = nxt
+                continue
+            if fd_object:
+                has_fd = True
+                if width < 64:
+                    return k, objects, remote, error_frames, other, has_fd, 4, pos
+            if fill:
+                if obj_type == 1 or obj_type == 86:
                     nbytes = min(np.int64(buf[body + 3]), 8)
                     ident = _u32(buf, body + 4)
                     for j in range(nbytes):
                         data[k, j] = buf[body + 8 + j]
                     channel = _u16(buf, body)
                     fd_frame = False
-            elif obj_type == 100:
-                if body + 84 > nxt:
-                    return k, objects, remote, error_frames, other, has_fd, 3, pos
-                if buf[body + 2] & 0x80:
-                    remote += 1
-                    pos = nxt
-                    continue
-                has_fd = True
-                if width < 64:
-                    return k, objects, remote, error_frames, other, has_fd, 4, pos
-                if fill:
+                elif obj_type == 100:
                     nbytes = min(np.int64(buf[body + 14]), 64, width)
                     ident = _u32(buf, body + 4)
                     for j in range(nbytes):
                         data[k, j] = buf[body + 20 + j]
                     channel = _u16(buf, body)
                     fd_frame = (buf[body + 13] & 1) != 0
-            else:
-                if body + 40 > nxt:
-                    return k, objects, remote, error_frames, other, has_fd, 3, pos
-                flags = _u32(buf, body + 12)
-                if flags & 0x10:
-                    remote += 1
-                    pos = nxt
-                    continue
-                has_fd = True
-                if width < 64:
-                    return k, objects, remote, error_frames, other, has_fd, 4, pos
-                if fill:
+                else:
+                    flags = _u32(buf, body + 12)
                     valid = min(np.int64(buf[body + 2]), 64, width)
                     ext_offset = np.int64(buf[body + 35])
                     # Issue 1905: valid bytes may exceed the data stored; pad with zeros as CANoe does.
@@ -191,7 +177,6 @@ def _walk(buf, start, k0, time_s, bus, frame_id, is_ext, is_fd, length, data):
                     ident = _u32(buf, body + 4)
                     channel = np.int64(buf[body])
                     fd_frame = (flags & 0x1000) != 0
-            if fill:
                 time_s[k] = stamp * scale
                 bus[k] = channel
                 frame_id[k] = ident & 0x1FFFFFFF

@@ -191,6 +191,24 @@ def finish(frames: Frames, path: Path, on_backwards: str, duplicates: str) -> Fr
     return frames
 
 
+def bad_text_line(
+    raw: bytes | mmap.mmap, path: Path, expected: str, line: int, line_start: int, last_line: bool,
+    allow_truncated: bool, metadata: dict,
+) -> None:
+    """Raise the one-line error for a text log's line that does not parse.
+
+    A half-written last line read with ``allow_truncated`` is dropped instead: recorded in
+    ``metadata["truncated"]`` and warned about (the frames before it are kept).
+    """
+    message = f"{path}: line {line} (byte {line_start}): {expected}; found {line_text(raw, line_start)!r}"
+    if not (allow_truncated and last_line):
+        if last_line:
+            message += " (a half-written last line: read with allow_truncated=True to drop it)"
+        raise LogFormatError(message)
+    metadata["truncated"] = {"line": int(line), "byte_offset": int(line_start), "dropped_lines": 1}
+    warnings.warn(f"{message}; dropped the half-written last line", stacklevel=3)  # the reader's caller
+
+
 def line_text(raw: bytes | mmap.mmap, line_start: int) -> str:
     """The line starting at byte ``line_start``, shortened for an error message."""
     end = raw.find(b"\n", line_start)

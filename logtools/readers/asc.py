@@ -29,14 +29,13 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from logtools.errors import LogFormatError
 from logtools.frames import Frames
 from logtools.readers._common import (
+    bad_text_line,
     check_options,
     decimal_fraction,
     finish,
     line_bounds,
-    line_text,
     read_input,
 )
 
@@ -374,15 +373,9 @@ def read_asc(
         "date": date_text,
     }
     if code:
-        message = f"{path}: line {line} (byte {line_start}): {_EXPECTED[code]}; found {line_text(raw, line_start)!r}"
         rest = raw.find(b"\n", line_start)
         last_line = rest < 0 or not re.sub(rb"(?im)^\s*end\s+triggerblock\s*$", b"", raw[rest:]).strip()
-        if not (allow_truncated and last_line):
-            if last_line:
-                message += " (a half-written last line: read with allow_truncated=True to drop it)"
-            raise LogFormatError(message)
-        metadata["truncated"] = {"line": int(line), "byte_offset": int(line_start), "dropped_lines": 1}
-        warnings.warn(f"{message}; dropped the half-written last line", stacklevel=2)
+        bad_text_line(raw, path, _EXPECTED[code], line, line_start, last_line, allow_truncated, metadata)
     sl = slice(0, count)
     frames = Frames(
         time_s=time_s[sl],

@@ -16,20 +16,18 @@ are in ``frames.metadata["bus_names"]``.  Timestamps that look like Unix times (
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numba
 import numpy as np
 
-from logtools.errors import LogFormatError
 from logtools.frames import Frames
 from logtools.readers._common import (
+    bad_text_line,
     check_options,
     decimal_fraction,
     finish,
     line_bounds,
-    line_text,
     read_input,
 )
 
@@ -232,14 +230,8 @@ def read_candump(
             break
     metadata: dict = {"format": "candump", "remote_frames_skipped": int(remote), "error_frames_skipped": int(error_frames)}
     if code:
-        message = f"{path}: line {line} (byte {line_start}): {_EXPECTED[code]}; found {line_text(raw, line_start)!r}"
         last_line = raw.find(b"\n", line_start) < 0 or not raw[raw.find(b"\n", line_start) :].strip()
-        if not (allow_truncated and last_line):
-            if last_line:
-                message += " (a half-written last line: read with allow_truncated=True to drop it)"
-            raise LogFormatError(message)
-        metadata["truncated"] = {"line": int(line), "byte_offset": int(line_start), "dropped_lines": 1}
-        warnings.warn(f"{message}; dropped the half-written last line", stacklevel=2)
+        bad_text_line(raw, path, _EXPECTED[code], line, line_start, last_line, allow_truncated, metadata)
     sl = slice(0, count)
     names = {}
     for index in range(int(np.count_nonzero(table_len))):

@@ -113,6 +113,14 @@ def _number(buf, p, q, base):
     return value
 
 
+@numba.njit(cache=True, inline="always")
+def _can_id(buf, p, e, base):
+    """(CAN ID of the token at buf[p:], -1 if not a number; extended: an 'x' suffix; the token's end)."""
+    i1 = _token_end(buf, p, e)
+    extended = i1 > p and (buf[i1 - 1] == 120 or buf[i1 - 1] == 88)
+    return _number(buf, p, i1 - 1 if extended else i1, base), extended, i1
+
+
 @numba.njit(cache=True)
 def _word_ci(buf, p, e, word):
     """buf[p:] starts with ``word`` (ASCII bytes, compared case-insensitively)."""
@@ -191,9 +199,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
                 error_frames += 1
                 pos = nxt
                 continue
-            i1 = _token_end(buf, p, e)
-            extended = i1 > p and (buf[i1 - 1] == 120 or buf[i1 - 1] == 88)
-            ident = _number(buf, p, i1 - 1 if extended else i1, base)
+            ident, extended, i1 = _can_id(buf, p, e, base)
             if ident < 0:
                 return k, remote, error_frames, other, 8, line, start
             p = _skip(buf, i1, e)
@@ -251,9 +257,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
             error_frames += 1
             pos = nxt
             continue
-        i1 = _token_end(buf, p, e)
-        extended = i1 > p and (buf[i1 - 1] == 120 or buf[i1 - 1] == 88)
-        ident = _number(buf, p, i1 - 1 if extended else i1, base)
+        ident, extended, i1 = _can_id(buf, p, e, base)
         if ident < 0:
             other += 1  # "1 Statistic: ...", "1 J1939TP ...": not CAN frames
             pos = nxt

@@ -65,6 +65,20 @@ def assert_same_frames(ours: Frames, expected: Frames, time_tolerance_s: float =
     np.testing.assert_array_equal(np.where(valid, ours.data[:, :width], 0), np.where(valid, expected.data[:, :width], 0))
 
 
+def write_with_python_can(writer: can.io.generic.MessageWriter, frames: Frames, channel=int) -> None:
+    """Hand every (classic, 11-bit) frame to a python-can writer; ``channel(bus)`` names its channel."""
+    for row in range(len(frames)):
+        writer.on_message_received(
+            can.Message(
+                timestamp=frames.start_time + frames.time_s[row],
+                arbitration_id=int(frames.frame_id[row]),
+                data=bytes(frames.data[row, :8]),
+                channel=channel(frames.bus[row]),
+                is_extended_id=False,
+            )
+        )
+
+
 def frames_from_messages(messages: list[can.Message], bus_offset: int = 0) -> Frames:
     """python-can messages (data and FD frames only) as Frames; bus = channel + bus_offset."""
     data_messages = [m for m in messages if not (m.is_error_frame or m.is_remote_frame)]

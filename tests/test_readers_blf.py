@@ -14,6 +14,7 @@ from formats_support import (
     frames_from_messages,
     python_can_messages,
     rav4_frames,
+    write_with_python_can,
 )
 
 from logtools.readers import read_frames
@@ -74,16 +75,7 @@ def test_python_can_written_blf_with_objects_split_across_containers(tmp_path):
     path = tmp_path / "pc.blf"
     with can.BLFWriter(str(path)) as writer:
         writer.max_container_size = 4096  # many containers, many split objects
-        for row in range(len(expected)):
-            writer.on_message_received(
-                can.Message(
-                    timestamp=expected.start_time + expected.time_s[row],
-                    arbitration_id=int(expected.frame_id[row]),
-                    data=bytes(expected.data[row, :8]),
-                    channel=int(expected.bus[row]),
-                    is_extended_id=False,
-                )
-            )
+        write_with_python_can(writer, expected)
     ours = read_frames(path)
     assert len(ours) == len(expected)
     np.testing.assert_array_equal(ours.frame_id, expected.frame_id)
@@ -99,16 +91,7 @@ def test_uncompressed_containers_from_python_can(tmp_path):
     expected = rav4_frames(limit=3_000)
     path = tmp_path / "stored.blf"
     with can.BLFWriter(str(path), compression_level=0) as writer:
-        for row in range(len(expected)):
-            writer.on_message_received(
-                can.Message(
-                    timestamp=expected.start_time + expected.time_s[row],
-                    arbitration_id=int(expected.frame_id[row]),
-                    data=bytes(expected.data[row, :8]),
-                    channel=int(expected.bus[row]),
-                    is_extended_id=False,
-                )
-            )
+        write_with_python_can(writer, expected)
     ours = read_frames(path)
     oracle = frames_from_messages(python_can_messages(path), bus_offset=1)
     oracle.time_s = oracle.time_s + oracle.start_time - ours.start_time

@@ -7,7 +7,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from formats_support import assert_same_frames, python_can_messages, rav4_frames
+from formats_support import assert_same_frames, python_can_messages, rav4_frames, write_with_python_can
 
 from logtools.readers import read_frames
 
@@ -65,16 +65,7 @@ def test_python_can_written_rav4_log(tmp_path):
     expected = rav4_frames(limit=20_000)
     path = tmp_path / "pc.log"
     with can.CanutilsLogWriter(str(path), channel="vcan0") as writer:
-        for row in range(len(expected)):
-            writer.on_message_received(
-                can.Message(
-                    timestamp=expected.start_time + expected.time_s[row],
-                    arbitration_id=int(expected.frame_id[row]),
-                    data=bytes(expected.data[row, :8]),
-                    channel=f"can{expected.bus[row]}",
-                    is_extended_id=False,
-                )
-            )
+        write_with_python_can(writer, expected, channel=lambda bus: f"can{bus}")
     frames = read_frames(path)
     # Tolerance 1 µs: candump's resolution; python-can formats float absolute times.
     assert_same_frames(frames, expected, time_tolerance_s=1.5e-6)

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy import signal as sps
 
 from calib.engine import engine_inertia_fit  # noqa: F401  (eq. 1's J_E: a calibration, re-exported)
+from calib.engine import lowpass as engine_lowpass
 from calib.results import FrictionCalibration, InertiaCalibration
 from calib.vehicle import STANDARD_GRAVITY, VehicleDataSheet
 from logtools.glossary import WHEEL_SPEED_SIGNALS
@@ -109,19 +109,9 @@ def lowpass(values: np.ndarray, sample_rate_hz: float, cutoff_hz: float) -> np.n
     """Zero-phase 2nd-order Butterworth low-pass (offline replay); NaN runs are bridged linearly first.
 
     The same filter is applied to both sides of eq. 5, which keeps ``y = m x`` exact for a constant m.
+    It is the J_E fit's filter (``calib.engine.lowpass``), here without a default cutoff.
     """
-    data = np.asarray(values, dtype=float)
-    if cutoff_hz <= 0 or data.size < 16:
-        return data.copy()
-    finite = np.isfinite(data)
-    if not finite.any():
-        return data.copy()
-    index = np.arange(data.size)
-    filled = np.interp(index, index[finite], data[finite])
-    sos = sps.butter(2, cutoff_hz, btype="low", fs=sample_rate_hz, output="sos")
-    out = sps.sosfiltfilt(sos, filled)
-    out[~finite] = np.nan
-    return out
+    return engine_lowpass(values, sample_rate_hz, cutoff_hz)
 
 
 def derivative(values: np.ndarray, time_s: np.ndarray) -> np.ndarray:

@@ -127,7 +127,7 @@ def _duplicate_mask_sorted(time_s, bus, frame_id, is_ext, is_fd, length, data):
     return mask
 
 
-# Text-log parsing pieces shared by the compiled ASC and candump parsers (inlined into them).
+# Text-log parsing pieces shared by the compiled ASC and candump parsers.
 # numba's cache does not see a change here: after editing these, delete the readers' __pycache__.
 _POWERS_OF_TEN = 10.0 ** np.arange(19)
 
@@ -143,6 +143,14 @@ def line_bounds(buf, start):
     if e > start and buf[e - 1] == 13:
         e -= 1
     return e, end + 1
+
+
+@numba.njit(cache=True)
+def skip_blanks(buf, p, e):
+    """Position of the first byte of buf[p:e] that is not a space or a tab (e if none)."""
+    while p < e and (buf[p] == 32 or buf[p] == 9):
+        p += 1
+    return p
 
 
 @numba.njit(cache=True, inline="always")

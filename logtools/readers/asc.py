@@ -37,6 +37,7 @@ from logtools.readers._common import (
     finish,
     line_bounds,
     read_input,
+    skip_blanks,
 )
 
 _EXPECTED = {
@@ -83,13 +84,6 @@ for _value, _char in enumerate(b"0123456789ABCDEF"):
 def _digit(c: int, base: int) -> int:
     d = _HEX_TABLE[c]
     return d if d < base else -1
-
-
-@numba.njit(cache=True)
-def _skip(buf, p, e):
-    while p < e and _is_space(buf[p]):
-        p += 1
-    return p
 
 
 @numba.njit(cache=True)
@@ -152,7 +146,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
         line += 1
         start = pos
         e, nxt = line_bounds(buf, start)
-        p = _skip(buf, start, e)
+        p = skip_blanks(buf, start, e)
         if p == e:
             pos = nxt
             continue
@@ -180,21 +174,21 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
         if relative:
             clock += stamp
             stamp = clock
-        p = _skip(buf, p, e)
+        p = skip_blanks(buf, p, e)
         if p == e:
             return k, remote, error_frames, other, 2, line, start
         t0 = p
         t1 = _token_end(buf, p, e)
         channel = _number(buf, t0, t1, 10)
         if t1 - t0 == 5 and _word_ci(buf, t0, e, canfd_word):
-            p = _skip(buf, t1, e)
+            p = skip_blanks(buf, t1, e)
             c1 = _token_end(buf, p, e)
             channel = _number(buf, p, c1, 10)
-            p = _skip(buf, c1, e)
+            p = skip_blanks(buf, c1, e)
             d1 = _token_end(buf, p, e)
             if not (d1 - p == 2 and (buf[p + 1] == 120 or buf[p + 1] == 88)) or channel < 0:
                 return k, remote, error_frames, other, 7, line, start
-            p = _skip(buf, d1, e)
+            p = skip_blanks(buf, d1, e)
             if _word_ci(buf, p, e, error_frame_word):
                 error_frames += 1
                 pos = nxt
@@ -202,18 +196,18 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
             ident, extended, i1 = _can_id(buf, p, e, base)
             if ident < 0:
                 return k, remote, error_frames, other, 8, line, start
-            p = _skip(buf, i1, e)
+            p = skip_blanks(buf, i1, e)
             f1 = _token_end(buf, p, e)
             if _number(buf, p, f1, 10) < 0:
                 # An optional symbolic message name before the flags.
-                p = _skip(buf, f1, e)
+                p = skip_blanks(buf, f1, e)
                 f1 = _token_end(buf, p, e)
             fields = np.empty(4, np.int64)
             for j in range(4):
                 fields[j] = _number(buf, p, f1, 16 if j == 2 else 10)
                 if fields[j] < 0:
                     return k, remote, error_frames, other, 9, line, start
-                p = _skip(buf, f1, e)
+                p = skip_blanks(buf, f1, e)
                 f1 = _token_end(buf, p, e)
             nbytes = fields[3]
             if nbytes == 0:
@@ -221,7 +215,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
                 q = f1
                 r = p
                 for _ in range(2):
-                    r = _skip(buf, q, e)
+                    r = skip_blanks(buf, q, e)
                     q = _token_end(buf, r, e)
                 flags = _number(buf, r, q, 16)
                 if flags < 0 or (flags & 0x10) != 0:
@@ -237,7 +231,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
                 if value < 0 or value > 255:
                     return k, remote, error_frames, other, 10, line, start
                 data[k, j] = value
-                p = _skip(buf, f1, e)
+                p = skip_blanks(buf, f1, e)
                 f1 = _token_end(buf, p, e)
             time_s[k] = stamp
             bus[k] = channel
@@ -252,7 +246,7 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
             other += 1  # e.g. "CAN 1 Status:", "Start of measurement", "SV: ..."
             pos = nxt
             continue
-        p = _skip(buf, t1, e)
+        p = skip_blanks(buf, t1, e)
         if _word_ci(buf, p, e, error_frame_word):
             error_frames += 1
             pos = nxt
@@ -262,11 +256,11 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
             other += 1  # "1 Statistic: ...", "1 J1939TP ...": not CAN frames
             pos = nxt
             continue
-        p = _skip(buf, i1, e)
+        p = skip_blanks(buf, i1, e)
         d1 = _token_end(buf, p, e)
         if not (d1 - p == 2 and (buf[p + 1] == 120 or buf[p + 1] == 88) and buf[p] in (82, 84, 114, 116)):
             return k, remote, error_frames, other, 3, line, start
-        p = _skip(buf, d1, e)
+        p = skip_blanks(buf, d1, e)
         kind = _token_end(buf, p, e)
         if kind - p != 1:
             return k, remote, error_frames, other, 4, line, start
@@ -276,21 +270,21 @@ def _parse(buf, base, relative, keywords, offsets, dlc_to_length, time_s, bus, f
             continue
         if buf[p] != 100 and buf[p] != 68:
             return k, remote, error_frames, other, 4, line, start
-        p = _skip(buf, kind, e)
+        p = skip_blanks(buf, kind, e)
         l1 = _token_end(buf, p, e)
         dlc = _number(buf, p, l1, base)
         if dlc < 0 or dlc > 64:
             return k, remote, error_frames, other, 5, line, start
         # As python-can: codes above 8 mean 8 bytes on classic CAN (a code above 15 means 64).
         nbytes = min(8, dlc_to_length[dlc] if dlc <= 15 else 64)
-        p = _skip(buf, l1, e)
+        p = skip_blanks(buf, l1, e)
         for j in range(nbytes):
             b1 = _token_end(buf, p, e)
             value = _number(buf, p, b1, base)
             if value < 0 or value > 255:
                 return k, remote, error_frames, other, 6, line, start
             data[k, j] = value
-            p = _skip(buf, b1, e)
+            p = skip_blanks(buf, b1, e)
         time_s[k] = stamp
         bus[k] = channel
         frame_id[k] = ident

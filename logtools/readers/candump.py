@@ -29,6 +29,7 @@ from logtools.readers._common import (
     finish,
     line_bounds,
     read_input,
+    skip_blanks,
 )
 
 # Unix time of 1980-01-01: smaller first timestamps are a relative clock (candump -t d/z).
@@ -77,8 +78,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
         start = pos
         e, nxt = line_bounds(buf, start)
         p = start
-        while p < e and (buf[p] == 32 or buf[p] == 9):
-            p += 1
+        p = skip_blanks(buf, p, e)
         if p == e:
             pos = nxt
             continue
@@ -99,8 +99,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
         if p >= e or buf[p] != 41:
             return k, remote, error_frames, 3, line, start
         p += 1
-        while p < e and (buf[p] == 32 or buf[p] == 9):
-            p += 1
+        p = skip_blanks(buf, p, e)
         s0 = p
         h = np.int64(7)
         while p < e and buf[p] != 32 and buf[p] != 9:
@@ -109,8 +108,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
         if p == s0 or p >= e:
             return k, remote, error_frames, 4, line, start
         s1 = p
-        while p < e and (buf[p] == 32 or buf[p] == 9):
-            p += 1
+        p = skip_blanks(buf, p, e)
         ident = 0
         nd = 0
         while p < e:
@@ -155,8 +153,7 @@ def _parse(buf, seconds, fraction, bus, table_start, table_len, table_hash, fram
             nbytes += 1
             p += 2
         # Newer candump writes an optional direction token (T/R) after the payload.
-        while p < e and (buf[p] == 32 or buf[p] == 9):
-            p += 1
+        p = skip_blanks(buf, p, e)
         if p < e:
             if not ((buf[p] == 84 or buf[p] == 82) and (p + 1 == e or buf[p + 1] == 32 or buf[p + 1] == 9)):
                 return k, remote, error_frames, 7, line, start

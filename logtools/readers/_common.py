@@ -132,7 +132,7 @@ def _duplicate_mask_sorted(time_s, bus, frame_id, is_ext, is_fd, length, data):
 _POWERS_OF_TEN = 10.0 ** np.arange(19)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def line_bounds(buf, start):
     """(end of the line starting at byte ``start`` without its CR LF, start of the next line)."""
     n = buf.size
@@ -153,7 +153,7 @@ def skip_blanks(buf, p, e):
     return p
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def decimal_fraction(buf, p, e):
     """(value of the digits at buf[p:e] read as 0.<digits>, position after them)."""
     fi = 0

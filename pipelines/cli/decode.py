@@ -42,7 +42,7 @@ def _beside(log: Path, name: str, explicit: Path | None) -> Path | None:
 
 def _do_decode(args: argparse.Namespace) -> int:
     import logtools
-    from logtools.io import atomic_write, check_output_path
+    from logtools.io import atomic_write, atomic_write_text, check_output_path
     from pipelines.signal_summary import signal_summary
 
     if not args.log.is_file():
@@ -70,7 +70,7 @@ def _do_decode(args: argparse.Namespace) -> int:
         else:
             text = io.StringIO()
             frame.to_csv(text)
-            atomic_write(args.output, lambda stream: stream.write(text.getvalue().encode()))
+            atomic_write_text(args.output, text.getvalue())
     if args.json:
         records = [{key: (None if isinstance(value, float) and math.isnan(value) else value)
                     for key, value in row.items()} for row in summary.to_dict(orient="records")]

@@ -52,26 +52,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=_do_fleet_replay)
 
 
-def _inputs(args: argparse.Namespace) -> dict[str, Path]:
-    base, calibration = args.manifest.parent, args.calibration
-    vehicle = args.vehicle or (calibration / "vehicle.toml" if calibration and (calibration / "vehicle.toml").is_file()
-                               else base / "vehicle.toml")
-    paths: dict[str, Path | None] = {
-        "vehicle": vehicle,
-        "friction": args.friction or (calibration / "friction.toml" if calibration else None),
-        "inertia": args.inertia or (calibration / "inertia.toml" if calibration else None),
-        "dbc": args.dbc or base / "vehicle.dbc",
-        "signal_map": args.signal_map or base / "signal_map.toml",
-    }
-    absent = [name for name in ("friction", "inertia") if paths[name] is None]
-    if absent:
-        raise ConfigError(f"no {' and no '.join(absent)} calibration: pass --{absent[0]} FILE or --calibration DIR")
-    missing = [f"{name} {path}" for name, path in paths.items() if not Path(str(path)).is_file()]
-    if missing:
-        raise ConfigError(f"input files not found: {'; '.join(missing)}")
-    return {name: Path(str(path)) for name, path in paths.items()}
-
-
 def replay_defaults(replay_command: Any, config_class: Any, gate_path: Path) -> dict[str, Any]:
     """``ReplayConfig`` settings as `pipelines replay` makes them with its default options, read
     from its own parser (so that a changed default there is a changed default here)."""
@@ -141,8 +121,9 @@ def run_fleet_replay(manifest_path: Path, inputs: dict[str, Path], output: Path,
 
 def _do_fleet_replay(args: argparse.Namespace) -> int:
     from logtools.io import check_output_path
+    from pipelines.cli import replay as replay_command
 
-    inputs = _inputs(args)
+    inputs = replay_command.resolve_inputs(args)
     output = args.output
     if output.exists() and not (output / "journal" / "journal.jsonl").is_file():
         check_output_path(output, args.force, (args.manifest, *inputs.values()))  # ours to resume, or --force

@@ -91,7 +91,8 @@ def read_manifest(path: Path) -> pd.DataFrame:
     return manifest
 
 
-def _resolve_inputs(args: argparse.Namespace) -> dict[str, Path]:
+def resolve_inputs(args: argparse.Namespace) -> dict[str, Path]:
+    """The data sheet, calibration, DBC and signal-map paths of a replay (also used by fleet-replay)."""
     base = args.manifest.parent
     calibration = args.calibration
     paths: dict[str, Path | None] = {
@@ -139,7 +140,7 @@ def _do_replay(args: argparse.Namespace) -> int:
     missing_logs = [log for log in selected["log"] if not (base / log).is_file()]
     if missing_logs:
         raise ConfigError(f"{args.manifest}: {len(missing_logs)} log(s) not found: {', '.join(missing_logs)}")
-    inputs = _resolve_inputs(args)
+    inputs = resolve_inputs(args)
     sheet = VehicleDataSheet.from_dict(read_toml(inputs["vehicle"]), source=str(inputs["vehicle"]))
     friction = FrictionCalibration.from_dict(read_toml(inputs["friction"]), source=str(inputs["friction"]))
     inertia = InertiaCalibration.from_dict(read_toml(inputs["inertia"]), source=str(inputs["inertia"]))

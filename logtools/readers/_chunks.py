@@ -326,7 +326,7 @@ def _walk_batch(path: Path, pieces: list[bytes], last: bool) -> tuple[Frames, in
     carry = b""
     regular = None
     fresh = "logtools.readers._blf_kernel" not in sys.modules
-    if fresh and total <= blf._REGULAR_BYTES:
+    if fresh:
         # One joined copy, the pieces freed: a regular stream cut inside an object carries the partial object.
         joined = pieces[0] if len(pieces) == 1 else b"".join(pieces)
         cut = total if last else total - total % 48

@@ -150,20 +150,26 @@ def duplicate_mask(frames: Frames) -> np.ndarray:
     """True for each frame equal to an earlier one (time, bus, ID, flags, length, payload); time-ordered frames.
 
     Exact duplicates share a timestamp, and on a real log few frames share one: only the frames of
-    runs of equal times are compared, as one byte key each (time, bus, ID, flags, length and the
-    payload up to the length), sorted with numpy; a frame whose key occurred earlier is a duplicate.
+    runs of equal times are compared.  A run of two (nearly all of them on a real log): its second
+    frame against the first.  Longer runs: an integer sort of (run, bus, ID) finds the frames whose
+    run holds their bus and ID twice (on a real log almost none), and only those are compared as one
+    byte key each (time, bus, ID, flags, length and the payload up to the length); a frame whose key
+    occurred earlier is a duplicate.  No array of the log's length but the result and one flag per
+    frame: the work is proportional to the frames that share a time.
     """
     time_s = frames.time_s
     n = len(time_s)
     mask = np.zeros(n, bool)
-    same = time_s[1:] == time_s[:-1]
-    if not same.any():
+    if n < 2:
         return mask
-    run = np.zeros(n, np.int64)
-    run[1:] = np.cumsum(~same)  # run number of each frame (frames of equal time share one)
-    run_length = np.bincount(run)[run]
-    # Runs of two (nearly all of them on a real log): each second frame against its predecessor.
-    second = np.flatnonzero((run_length == 2) & np.concatenate([[False], same]))
+    follower = np.flatnonzero(time_s[1:] == time_s[:-1]) + 1  # frames with the previous frame's time
+    if follower.size == 0:
+        return mask
+    linked = follower[1:] == follower[:-1] + 1
+    after = np.concatenate([[False], linked])  # the frame before is a follower too: a run of three or more
+    before = np.concatenate([linked, [False]])  # the frame after is a follower too
+    pair = ~after & ~before
+    second = follower[pair]
     if second.size:
         first_of = second - 1
         equal = (
@@ -176,15 +182,27 @@ def duplicate_mask(frames: Frames) -> np.ndarray:
             valid = np.arange(frames.data.shape[1])[None, :] < frames.length[candidates][:, None]
             same_data = np.all((frames.data[candidates - 1] == frames.data[candidates]) | ~valid, axis=1)
             mask[candidates[same_data]] = True
-    rows = np.flatnonzero(run_length > 2)  # longer runs: one byte key per frame, sorted
-    if rows.size == 0:
+    if pair.all():
         return mask
-    # Only frames whose (run, bus, ID) occurs twice can be duplicates: an integer sort finds them.
-    coarse = (run[rows] << 34) | (frames.bus[rows].astype(np.int64) & 0x3) << 32 | frames.frame_id[rows].astype(np.int64)
-    _, inverse, counts = np.unique(coarse, return_inverse=True, return_counts=True)
-    rows = rows[counts[inverse.ravel()] > 1]
-    if rows.size == 0:
+    # Longer runs: their frames in order, each with its run's number.
+    heads = follower[~after & before] - 1
+    member = np.zeros(n, bool)
+    member[heads] = True
+    member[follower[~pair]] = True
+    rows = np.flatnonzero(member)
+    is_head = np.zeros(len(rows), bool)
+    is_head[np.searchsorted(rows, heads)] = True
+    run = np.cumsum(is_head)
+    coarse = (run << 34) | (frames.bus[rows].astype(np.int64) & 0x3) << 32 | frames.frame_id[rows].astype(np.int64)
+    order = np.argsort(coarse, kind="stable")  # nearly sorted already (by run): timsort is fast on it
+    ordered = coarse[order]
+    twice = ordered[1:] == ordered[:-1]
+    if not twice.any():
         return mask
+    pick = np.zeros(len(rows), bool)
+    pick[1:] |= twice
+    pick[:-1] |= twice
+    rows = rows[np.sort(order[pick])]
     data = frames.data[rows].copy()
     data[np.arange(data.shape[1])[None, :] >= frames.length[rows][:, None]] = 0
     parts = [

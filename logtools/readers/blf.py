@@ -18,10 +18,13 @@ Object timestamps are in 10 µs or 1 ns units (object flags 1 or 2) from the hea
 time: ``time_s`` is that offset, ``start_time`` the header's start (UTC).  Bus = the channel
 number as stored (Vector channels start at 1; python-can subtracts 1).
 
-The containers are inflated one call each (ISA-L's inflate when ``isal`` is installed, else
-zlib; a few hundred containers per million frames); the object walk is a compiled numba loop
-over each container's content in place, and only an object split across two containers is
-copied to be joined.  Damage is an error naming the byte offset and how many
+The containers are inflated one call each (libdeflate's into a buffer of the size the
+container states when ``deflate`` is installed, else ISA-L's when ``isal`` is, else zlib's: the
+same bytes; a few hundred containers per million frames).  A regular stream (classic CAN_MESSAGE
+objects only, what python-can's and our writers produce) is walked in numpy, about 1 MB at a time
+as the containers are inflated, so each batch is read from the CPU cache; any other goes to a
+compiled numba loop over each container's content in place, where only an object split across
+two containers is copied to be joined.  Damage is an error naming the byte offset and how many
 objects were read: a container running past the end of the file, a zlib stream that does not
 decompress, a missing ``LOBJ`` signature, an object cut off at the end, fewer objects than the
 header states.  ``allow_truncated=True`` keeps the objects read before the damage.
@@ -43,7 +46,12 @@ from logtools.errors import LogFormatError
 from logtools.frames import ErrorFrames, Frames
 from logtools.readers._common import check_options, finish, read_input
 
-try:  # isal is an optional accelerator with zlib's API and output
+try:  # libdeflate (the ``deflate`` package): whole-buffer inflate of a known size, 1.2-1.5x ISA-L's speed
+    from deflate import DeflateError as _DeflateError
+    from deflate import zlib_decompress as _inflate_sized
+except ImportError:  # pragma: no cover - depends on the environment
+    _inflate_sized = None
+try:  # isal: ISA-L's inflate with zlib's API and output, twice zlib's speed (the fall-back)
     from isal.isal_zlib import decompress as _decompress
     from isal.isal_zlib import error as _isal_error
 
@@ -51,6 +59,9 @@ try:  # isal is an optional accelerator with zlib's API and output
 except ImportError:  # pragma: no cover - depends on the environment
     _decompress = zlib.decompress
     _ZLIB_ERRORS = (zlib.error,)
+# A container's stated size is trusted for libdeflate's output buffer only up to this (deflate
+# expands at most 1032:1): a damaged header must not make a 4 GB allocation.
+_SIZED_INFLATE_MAX_BYTES = 1 << 26
 
 _FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 _OBJECT_HEADER = struct.Struct("<4sHHLL")
@@ -114,10 +125,17 @@ def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes, str]:
     """(content, "") or (b"", what is wrong) for one container."""
     _, method, uncompressed, body = container
     if method == 2:
-        try:
-            content = _decompress(body)
-        except _ZLIB_ERRORS as exc:
-            return b"", f"container does not decompress ({exc})"
+        content = None
+        if _inflate_sized is not None and 0 < uncompressed <= min(1032 * len(body) + 64, _SIZED_INFLATE_MAX_BYTES):
+            try:
+                content = _inflate_sized(body, uncompressed)
+            except _DeflateError:
+                content = None  # damaged, or not the stated size: the zlib-compatible inflate says which
+        if content is None:
+            try:
+                content = _decompress(body)
+            except _ZLIB_ERRORS as exc:
+                return b"", f"container does not decompress ({exc})"
     elif method == 0:
         content = bytes(body)
     else:
@@ -127,55 +145,116 @@ def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes, str]:
     return content, ""
 
 
-_REGULAR_BYTES = 64 * 1024 * 1024  # above this, numba's start-up (about 0.5 s) is paid back by its speed
-_numpy_bytes = 0  # decompressed bytes this process has walked with the numpy path
+def _inflated_or_none(container: tuple[int, int, int, memoryview]) -> bytes | None:
+    """One container's content, or None if it does not inflate to the size its header states."""
+    content, problem = _inflate(container)
+    return None if problem else content
 
 
-# A CAN_MESSAGE object with a version 1 header, as one record (python-can's and our writers' layout).
-_CAN_MESSAGE_V1 = np.dtype([
-    ("signature", "S4"), ("header", "<u4"), ("size", "<u4"), ("type", "<u4"), ("stamp_flags", "<u4"),
-    ("client", "<u2"), ("object_version", "<u2"), ("stamp", "<u8"), ("channel", "<u2"), ("flags", "u1"),
-    ("dlc", "u1"), ("id", "<u4"), ("data", "u1", (8,)),
-])  # fmt: skip
+# Decompressed bytes this process has walked with the numpy path (a count, no longer a bound: walked
+# in cache-sized batches, the numpy path is as fast as the compiled walk, so it never hands over).
+_numpy_bytes = 0
+# Records walked per numpy pass: about 1 MB, so that a batch's ten column passes read it from the
+# CPU cache instead of memory (and the inflated containers of one batch are freed before the next).
+_BATCH_RECORDS = 21_846
+# The first 16 bytes of a regular record as two little-endian u64: b"LOBJ", header size 32, header
+# version 1; object size 48, object type 1 (CAN_MESSAGE).
+_REGULAR_HEAD = np.array([0x000100204A424F4C, (1 << 32) | 48], np.uint64)
 
 
-def _walk_regular(pieces: list[bytes] | list[memoryview], total: int):
+def _regular_records(buffer, m: int, out: tuple[np.ndarray, ...], row: int) -> bool:
+    """Convert ``m`` back-to-back regular CAN_MESSAGE records of ``buffer`` into ``out`` from ``row``.
+
+    False (nothing trustworthy written) when a record is not regular: see :func:`_walk_regular`.
+    The records are read as integer columns, one pass each, no per-record string compare: 12 u32
+    words, the 64-bit stamp at word 6, channel/flags/dlc in word 8, the ID in word 9, data in 10-11.
+    """
+    quads = np.frombuffer(buffer, "<u8", count=6 * m).reshape(m, 6)
+    # (count_nonzero of one strided column at a time: several times faster than a 2-D compare)
+    if np.count_nonzero(quads[:, 0] != _REGULAR_HEAD[0]) or np.count_nonzero(quads[:, 1] != _REGULAR_HEAD[1]):
+        return False
+    words = np.frombuffer(buffer, "<u4", count=12 * m).reshape(m, 12)
+    record = np.frombuffer(buffer, np.uint8, count=48 * m).reshape(m, 48)
+    flags = record[:, 34]
+    if np.count_nonzero(flags >= 0x80):  # remote frames: counted by the compiled walk
+        return False
+    stamp_flags = words[:, 4]
+    ten_us = stamp_flags == 1
+    time_s, bus, frame_id, is_ext, length, data, is_tx = out
+    rows = slice(row, row + m)
+    if ten_us.all():
+        np.multiply(quads[:, 3], 1e-5, out=time_s[rows])
+    elif not ten_us.any() and np.all(stamp_flags == 2):
+        np.multiply(quads[:, 3], 1e-9, out=time_s[rows])
+    elif np.all(ten_us | (stamp_flags == 2)):
+        np.multiply(quads[:, 3], np.where(ten_us, 1e-5, 1e-9), out=time_s[rows])
+    else:
+        return False
+    np.copyto(bus[rows], np.frombuffer(buffer, "<u2", count=24 * m).reshape(m, 24)[:, 16], casting="unsafe")
+    ident = words[:, 9]
+    np.bitwise_and(ident, np.uint32(0x1FFFFFFF), out=frame_id[rows])
+    np.greater_equal(ident, np.uint32(0x80000000), out=is_ext[rows])
+    nbytes = np.minimum(record[:, 35], np.uint8(8), out=length[rows])
+    block = data[rows]
+    np.copyto(block.view(np.uint64).reshape(m), quads[:, 5])  # the 8 data bytes as one u64 each
+    if np.count_nonzero(nbytes < 8):
+        block[np.arange(8)[None, :] >= nbytes[:, None]] = 0
+    np.not_equal(flags & 1, 0, out=is_tx[rows])
+    return True
+
+
+def _walk_regular(pieces, total: int):
     """(arrays, walk result) as ``walk_containers`` gives them, in numpy, for a regular stream; else None.
 
-    Regular: the containers' contents joined are back-to-back 48-byte CAN_MESSAGE objects (type 1,
-    header version 1 of 32 bytes, timestamps in 10 µs or 1 ns), no remote frames: what python-can's
-    and our writers produce for a classic bus.  Anything else goes to the compiled walk.
+    ``pieces``: the containers' contents in order (bytes-like, or None for a container that does
+    not inflate: then None), e.g. a generator inflating them one by one.  Regular: the contents
+    joined are back-to-back 48-byte CAN_MESSAGE objects (type 1, header version 1 of 32 bytes,
+    timestamps in 10 µs or 1 ns), no remote frames: what python-can's and our writers produce for
+    a classic bus.  Anything else goes to the compiled walk.  The stream is walked in batches of
+    about 1 MB, each as soon as its containers are inflated (cache-hot, no copy of the whole
+    stream); an object split across two containers is joined with the next batch.
     """
-    if total == 0 or total % 48 or total > _REGULAR_BYTES:
+    if total == 0 or total % 48:
         return None
-    joined = pieces[0] if len(pieces) == 1 else b"".join(pieces)
-    # The records as integer columns (one pass each, no per-record string compare): 12 uint32 words,
-    # the 64-bit stamp at word 6, channel/flags/dlc in word 8, the ID in word 9, the data in 10-11.
-    words = np.frombuffer(joined, "<u4", count=total // 4).reshape(-1, 12)
-    if not (np.all(words[:, 0] == 0x4A424F4C) and np.all(words[:, 1] == 0x00010020)  # b"LOBJ", header v1 of 32 bytes
-            and np.all(words[:, 2] == 48) and np.all(words[:, 3] == 1)):  # fmt: skip
+    n = total // 48
+    out = (np.empty(n, np.float64), np.empty(n, np.int16), np.empty(n, np.uint32), np.empty(n, np.bool_),
+           np.empty(n, np.uint8), np.empty((n, 8), np.uint8), np.empty(n, np.bool_))  # fmt: skip
+    row = 0
+    batch: list = []
+    batch_bytes = 0
+    batch_limit = 48 * _BATCH_RECORDS
+
+    def flush(batch: list, last: bool) -> bytes | None:
+        nonlocal row
+        joined = batch[0] if len(batch) == 1 else b"".join(batch)
+        m = len(joined) // 48
+        if row + m > n or (last and m * 48 != len(joined)):
+            return None
+        for start in range(0, m, _BATCH_RECORDS):  # one big piece (a single container): in batches too
+            count = min(_BATCH_RECORDS, m - start)
+            if not _regular_records(memoryview(joined)[48 * start : 48 * (start + count)], count, out, row):
+                return None
+            row += count
+        return bytes(joined[48 * m :])
+
+    for piece in pieces:
+        if piece is None:
+            return None
+        batch.append(piece)
+        batch_bytes += len(piece)
+        if batch_bytes >= batch_limit:
+            carry = flush(batch, False)
+            if carry is None:
+                return None
+            batch, batch_bytes = ([carry], len(carry)) if carry else ([], 0)
+    if batch and flush(batch, True) is None:
         return None
-    stamp_flags = words[:, 4]
-    if not np.all((stamp_flags == 1) | (stamp_flags == 2)):
+    if row != n:
         return None
-    record = np.frombuffer(joined, np.uint8, count=total).reshape(-1, 48)
-    flags = record[:, 34]
-    if np.any(flags & 0x80):  # remote frames: counted by the compiled walk
-        return None
-    n = len(words)
-    stamp = np.frombuffer(joined, "<u8", count=total // 8).reshape(-1, 6)[:, 3]
-    time_s = stamp * np.where(stamp_flags == 1, 1e-5, 1e-9)
-    ident = words[:, 9]
-    nbytes = np.minimum(record[:, 35], 8)
-    data = record[:, 40:48].copy()
-    short = nbytes < 8
-    if short.any():
-        data[np.arange(8)[None, :] >= nbytes[:, None]] = 0
-    channel = np.frombuffer(joined, "<u2", count=total // 2).reshape(-1, 24)[:, 16]
+    time_s, bus, frame_id, is_ext, length, data, is_tx = out
     arrays = (
-        time_s, channel.astype(np.int16), ident & np.uint32(0x1FFFFFFF),
-        (ident & np.uint32(0x80000000)) != 0, np.zeros(n, bool), nbytes.astype(np.uint8), data, (flags & 0x1) != 0,
-        np.zeros(n, bool), np.zeros(n, bool), np.zeros(0), np.zeros(0, np.int16),
+        time_s, bus, frame_id, is_ext, np.zeros(n, bool), length, data, is_tx, np.zeros(n, bool), np.zeros(n, bool),
+        np.zeros(0), np.zeros(0, np.int16),
     )  # fmt: skip
     return arrays, (n, n, 0, 0, 0, 0, None)
 
@@ -224,40 +303,48 @@ def read_blf(
             body = view[pos + _OBJECT_HEADER.size + _CONTAINER_HEADER.size : pos + obj_size]
             containers.append((pos, method, uncompressed, body))
         pos += obj_size + obj_size % 4
-    contents = [_inflate(container) for container in containers]
-    pieces: list[bytes] = []
-    container_offsets: list[int] = []  # file byte offset of each container
-    for (offset, _, _, _), (content, problem) in zip(containers, contents, strict=True):
-        if problem:
-            damage = (offset, problem)  # the first damaged container, before any later damage
-            break
-        pieces.append(content)
-        container_offsets.append(offset)
-    del view
-    total = sum(len(piece) for piece in pieces)
-    # A CAN object has at least 48 bytes: an upper bound on the frame count without a counting pass
-    # (untouched capacity costs address space only).  CAN FD objects restart the walk with 64-byte rows.
-    capacity = total // 48 + 1
     global _numpy_bytes
-    fresh = "logtools.readers._blf_kernel" not in sys.modules and _numpy_bytes < _REGULAR_BYTES
-    regular = _walk_regular(pieces, total) if fresh else None
-    _numpy_bytes += total if regular is not None else 0
-    for width in (8, 64):
-        if regular is not None:
-            arrays, walked = regular
-            break
+    fresh = "logtools.readers._blf_kernel" not in sys.modules  # the tests load it to compare both paths
+    regular = None
+    if fresh and damage is None and all(method == 2 and stated for _, method, stated, _ in containers):
+        # The regular path inflates and walks batch by batch (each container's content is walked
+        # while in the CPU cache and freed); the contents' sizes are the ones the headers state.
+        stated_total = sum(container[2] for container in containers)
+        regular = _walk_regular((_inflated_or_none(container) for container in containers), stated_total)
+    if regular is not None:
+        arrays, walked = regular
+        n_pieces, total = len(containers), stated_total
+        _numpy_bytes += total
+    else:
+        contents = [_inflate(container) for container in containers]
+        pieces: list[bytes] = []
+        container_offsets: list[int] = []  # file byte offset of each container
+        for (offset, _, _, _), (content, problem) in zip(containers, contents, strict=True):
+            if problem:
+                damage = (offset, problem)  # the first damaged container, before any later damage
+                break
+            pieces.append(content)
+            container_offsets.append(offset)
+        del contents
+        n_pieces, total = len(pieces), sum(len(piece) for piece in pieces)
+        # A CAN object has at least 48 bytes: an upper bound on the frame count without a counting pass
+        # (untouched capacity costs address space only).  CAN FD objects restart the walk with 64-byte rows.
+        capacity = total // 48 + 1
         from logtools.readers._blf_kernel import walk_containers
 
-        # An error object has at least 36 bytes (CAN_ERROR): its own capacity bound.
-        arrays = (
-            np.empty(capacity, np.float64), np.empty(capacity, np.int16), np.empty(capacity, np.uint32),
-            np.empty(capacity, np.bool_), np.empty(capacity, np.bool_), np.empty(capacity, np.uint8),
-            np.zeros((capacity, width), np.uint8), np.empty(capacity, np.bool_), np.empty(capacity, np.bool_),
-            np.empty(capacity, np.bool_), np.empty(total // 36 + 1, np.float64), np.empty(total // 36 + 1, np.int16),
-        )  # fmt: skip
-        walked = walk_containers(pieces, arrays)
-        if walked[-2] != 4:
-            break
+        for width in (8, 64):
+            # An error object has at least 36 bytes (CAN_ERROR): its own capacity bound.
+            arrays = (
+                np.empty(capacity, np.float64), np.empty(capacity, np.int16), np.empty(capacity, np.uint32),
+                np.empty(capacity, np.bool_), np.empty(capacity, np.bool_), np.empty(capacity, np.uint8),
+                np.zeros((capacity, width), np.uint8), np.empty(capacity, np.bool_), np.empty(capacity, np.bool_),
+                np.empty(capacity, np.bool_), np.empty(total // 36 + 1, np.float64),
+                np.empty(total // 36 + 1, np.int16),
+            )  # fmt: skip
+            walked = walk_containers(pieces, arrays)
+            if walked[-2] != 4:
+                break
+    del view
     time_s, bus, frame_id, is_ext, is_fd, length, data, is_tx, brs, esi, error_time, error_bus = arrays
     filled, objects, remote, error_frames, other, status, where = walked
     if status and damage is None:
@@ -277,7 +364,7 @@ def read_blf(
             f"{path}: byte 32: header field object count states {stated_objects} objects, the file holds {objects}; "
             f"expected the count of the objects in the containers"
         )
-    expected_uncompressed = header_size + sum(len(piece) for piece in pieces) + 32 * len(pieces)
+    expected_uncompressed = header_size + total + 32 * n_pieces
     if damage is None and stated_uncompressed != expected_uncompressed:
         raise LogFormatError(
             f"{path}: byte 24: header field uncompressed size states {stated_uncompressed} bytes, the file's "

@@ -199,7 +199,9 @@ def decode_message_frames(
     n = data.shape[0]
     # Signals may lie past the DBC length (load_dbc warns); zero padding keeps indexing in range
     # and the rows of frames too short for a signal are NaN (valid_rows).
-    needed = max([message.length, *(signal_layout(signal).bytes_needed for signal in message.signals)])
+    layouts = {signal.name: signal_layout(signal) for signal in message.signals}
+    needed = max([message.length, *(layout.bytes_needed for layout in layouts.values())])
+    shortest = int(lengths.min()) if n else 0  # a signal within every frame's bytes needs no row mask
     if data.shape[1] < needed:
         data = np.pad(data, ((0, 0), (0, needed - data.shape[1])))
     words = _words(data) if data.shape[1] >= 8 and message.length <= 8 else None
@@ -214,9 +216,9 @@ def decode_message_frames(
         """Rows where the signal is present (None: all rows)."""
         if signal.name in valid_by_name:
             return valid_by_name[signal.name]
-        layout = signal_layout(signal)
+        layout = layouts[signal.name]
         valid: np.ndarray | None = None
-        if layout.bytes_needed > 0 and np.any(lengths < layout.bytes_needed):
+        if layout.bytes_needed > shortest:
             valid = lengths >= layout.bytes_needed
         if signal.multiplexer_signal is not None:
             selector = by_name[signal.multiplexer_signal]
@@ -231,7 +233,7 @@ def decode_message_frames(
 
     def raw_of(signal: Signal) -> np.ndarray:
         if signal.name not in raw_by_name:
-            raw_by_name[signal.name] = _raw_values(signal, signal_layout(signal), data, words)
+            raw_by_name[signal.name] = _raw_values(signal, layouts[signal.name], data, words)
         return raw_by_name[signal.name]
 
     for signal in signals:
@@ -396,21 +398,25 @@ def decode(
 
     if counts[unknown_code]:
         unknown_rows = ~matched
-        unknown_keys = frames.frame_id[unknown_rows].astype(np.uint64) | (
-            frames.is_extended[unknown_rows].astype(np.uint64) << np.uint64(32))
-        standard = unknown_keys <= np.uint64(0x7FF)
-        per_id = np.bincount(unknown_keys[standard].astype(np.intp), minlength=0x800)
+        # 11-bit IDs by one bincount of the IDs (no 64-bit keys for them), the others by np.unique.
+        per_id = np.bincount(frame_ids[unknown_rows & by_table], minlength=0x800)
         for frame_id in np.flatnonzero(per_id):
             report.unknown_frames[(int(frame_id), False)] = int(per_id[frame_id])
-        other, other_counts = np.unique(unknown_keys[~standard], return_counts=True)
-        for key, count in zip(other.tolist(), other_counts.tolist(), strict=True):
-            report.unknown_frames[(key & 0xFFFFFFFF, bool(key >> 32))] = count
+        rest = unknown_rows & ~by_table
+        if rest.any():
+            unknown_keys = frame_ids[rest].astype(np.uint64) | (frames.is_extended[rest].astype(np.uint64) << np.uint64(32))
+            other, other_counts = np.unique(unknown_keys, return_counts=True)
+            for key, count in zip(other.tolist(), other_counts.tolist(), strict=True):
+                report.unknown_frames[(key & 0xFFFFFFFF, bool(key >> 32))] = count
     report.n_decoded = int(len(codes) - counts[unknown_code])
     # per bus, with one O(n) bincount (bus numbers are small integers)
     lowest = int(frames.bus.min())
     offset_bus = frames.bus.astype(np.intp) - lowest
-    per_bus = np.bincount(offset_bus)
-    unknown_per_bus = np.bincount(offset_bus[~matched], minlength=len(per_bus)) if counts[unknown_code] else None
+    if counts[unknown_code]:  # (bus, unknown) pairs counted by one bincount
+        pairs = np.bincount(2 * offset_bus + ~matched, minlength=2 * int(offset_bus.max()) + 2).reshape(-1, 2)
+        per_bus, unknown_per_bus = pairs.sum(axis=1), pairs[:, 1]
+    else:
+        per_bus, unknown_per_bus = np.bincount(offset_bus), None
     for index in np.flatnonzero(per_bus).tolist():
         report.frames_by_bus[index + lowest] = int(per_bus[index])
         if unknown_per_bus is not None and unknown_per_bus[index]:
@@ -431,7 +437,12 @@ def decode(
             groups = [(j1939_output_name(message.name, int(sa)), int(sa), rows[address == sa])
                       for sa in np.flatnonzero(np.bincount(address, minlength=256))]
         for name, source_address, group_rows in groups:
-            data = frames.data[group_rows, : min(width, frames.data.shape[1])]
+            # np.take of whole rows is several times faster than fancy indexing with a column slice
+            columns = min(width, frames.data.shape[1])
+            if columns == frames.data.shape[1]:
+                data = frames.data.take(group_rows, axis=0)
+            else:
+                data = frames.data[group_rows, :columns]
             values = decode_message_frames(message, data, frames.length[group_rows], report, choices)
             index = pd.Index(frames.time_s[group_rows], name="time_s")
             result[name] = pd.DataFrame(values, index=index, copy=False)

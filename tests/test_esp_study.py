@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -165,3 +166,91 @@ def test_lac_verdict_names_the_evidence() -> None:
     sentence = lac_verdict(study)
     assert sentence.startswith("LAC helped") and "54 vs 46" in sentence
     assert set(study.to_dict()) == {"cases", "lac_effect"}
+
+
+def test_the_adapted_drivers_feed_forward_puts_the_loaded_car_on_the_commanded_curvature(truth: PlantParameters
+                                                                                         ) -> None:
+    # Reference: geometry. A car steered at its steady-state angle for a curvature kappa drives a circle of
+    # curvature kappa: r / v = kappa. The feed-forward alone (delta = (L + K_us v^2) kappa, no feedback) at 20 m/s and
+    # 2 m/s^2 (the a_y of the v_ch runs): within 5 % with the adapted gradient; the fixed driver's (the unloaded
+    # car's) steers the loaded car, which yaws more per degree, on a circle more than 25 % tighter.
+    from pipelines.esp.driver import D_UNDERSTEER_GRADIENT, adapted_driver
+
+    heavy = loaded(truth, 500.0)
+    adapted = adapted_driver(heavy, truth)
+    assert np.array_equal(adapted_driver(truth, truth), manoeuvres.DEFAULT_DRIVER)
+    speed, curvature = 20.0, 2.0 / 20.0**2
+    off = controller_array_for(heavy, None, math.inf)
+    achieved = {}
+    for name, gradient in (("adapted", adapted[D_UNDERSTEER_GRADIENT]),
+                           ("fixed", manoeuvres.DEFAULT_DRIVER[D_UNDERSTEER_GRADIENT])):
+        steer = (heavy.wheelbase_m + gradient * speed**2) * curvature * heavy.steering_ratio
+        profile = np.minimum(np.arange(4001) / 300.0, 1.0) * steer
+        result = simulate(heavy, off, speed, 4.0, steer_profile=profile, speed_target_mps=speed)
+        tail = result.column("time") > 3.0
+        achieved[name] = float(np.mean(result.column("yaw_rate")[tail] / result.column("vx")[tail]))
+    assert achieved["adapted"] == pytest.approx(curvature, rel=0.05)
+    assert achieved["fixed"] > 1.25 * curvature
+
+
+def test_the_adapted_driver_steers_earlier_by_the_loaded_cars_extra_yaw_delay(truth: PlantParameters) -> None:
+    # Reference: the 2-DOF bicycle model's yaw delay (controller.bicycle_yaw_lag_s, Mitschke & Wallentowitz) of the
+    # two cars at 70 km/h; the driver's feed-forward preview T_0 + T_1 v moves by their difference, to within the
+    # straight line's fit over 40-120 km/h (0.02 s).
+    from pipelines.esp.driver import (
+        D_FEED_FORWARD_T0,
+        D_FEED_FORWARD_T1,
+        adapted_driver,
+        yaw_response_delay_s,
+    )
+
+    heavy = loaded(truth, 500.0)
+    adapted, fixed = adapted_driver(heavy, truth), manoeuvres.DEFAULT_DRIVER
+    v = 70 / 3.6
+    shift = (adapted[D_FEED_FORWARD_T0] + adapted[D_FEED_FORWARD_T1] * v) - (
+        fixed[D_FEED_FORWARD_T0] + fixed[D_FEED_FORWARD_T1] * v)
+    assert shift == pytest.approx(yaw_response_delay_s(heavy, v) - yaw_response_delay_s(truth, v), abs=0.02)
+    assert shift > 0.05  # the loaded car answers later
+
+
+def test_trace_speed_is_the_middle_of_the_nearest_run_where_the_esp_cases_differ() -> None:
+    # Reference: by hand.
+    from pipelines.esp.study import trace_speed_kmh
+
+    speeds = [60, 62, 64, 66, 68, 70, 72, 74]
+    nominal = [False, True, False, True, True, True, True, False]
+    lac = [False, False, False, False, False, False, False, False]
+    assert trace_speed_kmh(speeds, nominal, lac, 80.0) == 70.0  # runs 62 and 66-72: the nearer, its upper middle
+    assert trace_speed_kmh(speeds, nominal, nominal, 80.0) == 80.0
+
+
+def test_the_iso3888_1_figure_shows_the_runs_the_study_judged(truth: PlantParameters, tmp_path: Path) -> None:
+    # Reference: the study's own pass bands and cone counts (an independent path: the sweeps judge every speed
+    # separately; the figure's runs are re-run at the chosen speed): the figure's case at that speed passes exactly
+    # when the speed is in that case's band, its path is the run's, and the cones it marks are the ones counted.
+    from argparse import Namespace
+
+    from pipelines.cli.esp import _write_study
+    from pipelines.cli.esp_table import read_gain_table
+    from pipelines.esp.figures import lac_overlay_figure
+    from pipelines.esp.study import run_esp_study
+    from pipelines.esp.table import COMMITTED_TABLE
+
+    table = read_gain_table(COMMITTED_TABLE)
+    study = run_esp_study(SHEET, table, truth=truth, loads_kg=(500.0,), manoeuvre_names=("iso3888-1",),
+                          speeds_kmh=tuple(float(v) for v in range(64, 76, 2)))
+    traces = study.traces[("iso3888-1", 500.0)]
+    for case, metric in traces.metrics.items():
+        band = study.case("iso3888-1", 500.0, case).pass_band_kmh
+        assert metric.passed == any(a <= traces.speed_kmh <= b for a, b in band), case
+        assert int(traces.cones_hit[case].sum()) == metric.cones_hit
+    figure = lac_overlay_figure(study, 500.0, "iso3888-1")
+    path_axis = figure.axes[0]
+    for sim in traces.simulations.values():
+        lines = [line for line in path_axis.get_lines() if np.array_equal(line.get_xdata(), sim.column("x"))]
+        assert lines and np.array_equal(lines[0].get_ydata(), sim.column("y"))
+    markers = sum(int(np.size(line.get_xdata())) for line in path_axis.get_lines() if line.get_marker() == "x")
+    assert markers == sum(m.cones_hit for m in traces.metrics.values())
+    args = Namespace(gains=None, speed_kmh=80.0, friction_coefficient=0.9, load_position=0.4)
+    _write_study(tmp_path, table, study, args)
+    assert (tmp_path / "lac_overlay_iso3888-1_500kg.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -14,7 +14,8 @@ from matplotlib.figure import Figure
 
 from pipelines.esp.cases import CaseResult
 from pipelines.esp.manoeuvres import LaneChangeCourse
-from pipelines.esp.study import EspStudy
+from pipelines.esp.metrics import brake_yaw_moment_N_m
+from pipelines.esp.study import EspStudy, LaneChangeTraces
 from pipelines.esp.table import GainTable
 
 
@@ -101,9 +102,61 @@ def sine_with_dwell_figure(case: CaseResult) -> Figure:
     return fig
 
 
+CASE_STYLES = {"no_esp": ("0.55", 0.9), "esp_nominal": ("C0", 1.5), "esp_lac": ("C3", 1.5)}
+CASE_LABELS = {"no_esp": "no ESP", "esp_nominal": "ESP, nominal model", "esp_lac": "ESP with LAC"}
+
+
+def lac_lane_change_figure(traces: LaneChangeTraces) -> Figure:
+    """Why ESP nominal and ESP with LAC differ in a closed-loop lane change (ISO 3888-1/-2), at the speed
+    where one passes and the other fails (:func:`pipelines.esp.study.trace_speed_kmh`): the path against
+    the cones (the cones each case hit marked in its colour), yaw rate with each case's reference
+    (dashed) and ``a_y / v`` (dotted, the yaw rate of steady cornering at the achieved lateral
+    acceleration), the driver's steering-wheel angle, and the brakes' yaw moment about the CG
+    (:func:`pipelines.esp.metrics.brake_yaw_moment_N_m`, positive to the left)."""
+    fig, axes = plt.subplots(4, 1, figsize=(9, 11))
+    cones = traces.cones
+    axes[0].plot(cones[:, 0], cones[:, 1], "^", color="orange", markersize=4, label="cones")
+    for case, (colour, width) in CASE_STYLES.items():
+        sim = traces.simulations.get(case)
+        if sim is None:
+            continue
+        metric = traces.metrics[case]
+        label = f"{CASE_LABELS[case]}: {'pass' if metric.passed else f'{metric.cones_hit} cone(s) hit'}"
+        hit = cones[traces.cones_hit[case]]
+        axes[0].plot(sim.column("x"), sim.column("y"), color=colour, lw=width, label=label)
+        axes[0].plot(hit[:, 0], hit[:, 1], "x", color=colour, markersize=7, mew=1.5)
+        t = sim.column("time")
+        axes[1].plot(t, sim.column("yaw_rate"), color=colour, lw=width, label=CASE_LABELS[case])
+        if case != "no_esp":
+            axes[1].plot(t, sim.column("yaw_rate_reference"), "--", color=colour, lw=0.9)
+        axes[1].plot(t, sim.column("lateral_acceleration") / np.maximum(sim.column("vx"), 1.0), ":", color=colour,
+                     lw=0.9)
+        axes[2].plot(t, np.degrees(sim.column("steering_wheel_angle")), color=colour, lw=width)
+        axes[3].plot(t, brake_yaw_moment_N_m(sim, traces.plant) / 1e3, color=colour, lw=width)
+    axes[0].set_xlabel("x [m] (x: cones hit)")
+    axes[0].set_ylabel("y [m]")
+    axes[0].legend(fontsize=8, loc="upper right")
+    axes[1].set_ylabel("yaw rate [rad/s]\n(dashed: reference, dotted: a_y/v)")
+    axes[1].legend(fontsize=8, loc="upper right")
+    axes[2].set_ylabel("steering wheel [deg]")
+    axes[3].set_ylabel("brake yaw moment [kN m]\n(+: to the left)")
+    axes[3].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{traces.manoeuvre} at {traces.speed_kmh:g} km/h, {traces.extra_load_kg:g} kg extra load: "
+                 "ESP nominal vs ESP with LAC", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def lac_overlay_figure(study: EspStudy, extra_load_kg: float = 500.0, manoeuvre: str = "dlc") -> Figure:
     """ESP nominal vs ESP with LAC (and without ESP, thin) at one load: yaw rate with each case's
-    reference, sideslip, and the path (lane changes) or the lateral displacement (sine with dwell)."""
+    reference, sideslip, and the path (lane changes) or the lateral displacement (sine with dwell).
+    The closed-loop lane changes (ISO 3888-1/-2) with their runs in ``study.traces``: the
+    :func:`lac_lane_change_figure` at the speed where the two ESP cases differ."""
+    traces = study.traces.get((manoeuvre, float(extra_load_kg)))
+    if traces is not None:
+        return lac_lane_change_figure(traces)
     fig, axes = plt.subplots(3, 1, figsize=(8, 8))
     styles = {"no_esp": ("0.6", "-", 0.8), "esp_nominal": ("C0", "-", 1.5), "esp_lac": ("C3", "-", 1.5)}
     labels = {"no_esp": "no ESP", "esp_nominal": "ESP, nominal model", "esp_lac": "ESP with LAC"}

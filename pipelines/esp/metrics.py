@@ -62,6 +62,12 @@ class CaseMetrics:
 
 def cones_hit(result: SimulationResult, plant: PlantParameters, cones: np.ndarray) -> int:
     """Cones inside the body rectangle at any recorded instant (body centre at mid-wheelbase)."""
+    return int(cones_hit_mask(result, plant, cones).sum())
+
+
+def cones_hit_mask(result: SimulationResult, plant: PlantParameters, cones: np.ndarray) -> np.ndarray:
+    """For each cone of ``cones`` (n x 2, x and y [m]): was it inside the body rectangle (length x width,
+    centred at mid-wheelbase, yawed with the car) at any recorded instant [bool per cone]."""
     x = result.column("x")
     y = result.column("y")
     psi = result.column("yaw_angle")
@@ -73,7 +79,17 @@ def cones_hit(result: SimulationResult, plant: PlantParameters, cones: np.ndarra
     along = dx * np.cos(psi)[:, None] + dy * np.sin(psi)[:, None]
     across = -dx * np.sin(psi)[:, None] + dy * np.cos(psi)[:, None]
     inside = (np.abs(along) <= 0.5 * plant.vehicle_length_m) & (np.abs(across) <= 0.5 * plant.vehicle_width_m)
-    return int(inside.any(axis=0).sum())
+    return np.asarray(inside.any(axis=0))
+
+
+def brake_yaw_moment_N_m(result: SimulationResult, plant: PlantParameters) -> np.ndarray:
+    """The yaw moment of the four brake torques about the CG [N m] per record, positive to the left:
+    a wheel's brake force ``T / r_w`` acts backwards half a track width from the centre line, so
+    ``M_z = ((T_fl - T_fr) t_f + (T_rl - T_rr) t_r) / (2 r_w)`` (the inverse of the controller's
+    allocation ``T = |M_z| r_w / (t / 2)``; lateral forces and longitudinal load transfer not counted)."""
+    front = (result.column("brake_fl") - result.column("brake_fr")) * plant.track_width_front_m
+    rear = (result.column("brake_rl") - result.column("brake_rr")) * plant.track_width_rear_m
+    return (front + rear) / (2.0 * plant.wheel_radius_m)
 
 
 def side_lane_entry_m(plant: PlantParameters) -> float:

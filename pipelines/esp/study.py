@@ -34,14 +34,16 @@ import numpy as np
 from calib.vehicle import VehicleDataSheet
 from pipelines.esp import manoeuvres
 from pipelines.esp.controller import DEFAULT_SETTINGS, EspSettings, controller_array
+from pipelines.esp.driver import DRIVERS, driver_for
 from pipelines.esp.lac import ControllerSetting, LoadAdaptiveControl
-from pipelines.esp.metrics import LATERAL_DISPLACEMENT_MIN_M, CaseMetrics, evaluate
+from pipelines.esp.metrics import LATERAL_DISPLACEMENT_MIN_M, CaseMetrics, cones_hit_mask, evaluate
 from pipelines.esp.plant import ExtraLoad, PlantParameters
 from pipelines.esp.simulation import SimulationResult
 from pipelines.esp.table import GainTable
 
 STUDY_MANOEUVRES = ("dlc", "iso3888-1", "iso3888-2", "sine-dwell")
 CASES = ("no_esp", "esp_nominal", "esp_lac")
+CLOSED_LOOP_MANOEUVRES = ("iso3888-1", "iso3888-2")
 DEFAULT_SPEEDS_KMH = tuple(float(v) for v in np.arange(40.0, 120.0 + 1e-9, 2.0))
 
 
@@ -133,10 +135,34 @@ class LacEffect:
 
 
 @dataclass(frozen=True)
+class LaneChangeTraces:
+    """The three cases of one closed-loop lane change and load, run at the speed where ESP nominal and ESP
+    with LAC differ (:func:`trace_speed_kmh`), for the figure that shows why.
+
+    Attributes:
+        manoeuvre, extra_load_kg [kg], speed_kmh: the entry speed of the runs [km/h].
+        plant: the loaded test vehicle. cones: the course's cones (n x 2) [m].
+        simulations, metrics: per case (``no_esp``, ``esp_nominal``, ``esp_lac``).
+        cones_hit: per case, which cones of ``cones`` the body touched [bool per cone].
+    """
+
+    manoeuvre: str
+    extra_load_kg: float
+    speed_kmh: float
+    plant: PlantParameters
+    cones: np.ndarray
+    simulations: dict[str, SimulationResult]
+    metrics: dict[str, CaseMetrics]
+    cones_hit: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
 class EspStudy:
     """The study's outcome.  ``to_dict()`` is exactly the ``pipelines esp --matrix --json`` document
     (``cases``, ``lac_effect``); ``simulations`` holds the run at the study speed of each
-    (manoeuvre, load, case) for the figures (sine with dwell: the largest amplitude)."""
+    (manoeuvre, load, case) for the figures (sine with dwell: the largest amplitude); ``traces`` the
+    closed-loop lane changes at the speed where LAC and the nominal ESP differ (:class:`LaneChangeTraces`);
+    ``driver``: the closed-loop driver (``fixed`` or ``adapted``, :mod:`pipelines.esp.driver`)."""
 
     cases: tuple[StudyCase, ...]
     lac_effect: tuple[LacEffect, ...]
@@ -149,6 +175,8 @@ class EspStudy:
                                                                          repr=False)
     settings: dict[tuple[float, str], ControllerSetting | None] = field(default_factory=dict, compare=False,
                                                                           repr=False)
+    traces: dict[tuple[str, float], LaneChangeTraces] = field(default_factory=dict, compare=False, repr=False)
+    driver: str = "fixed"
 
     def to_dict(self) -> dict[str, Any]:
         return {"cases": [c.to_dict() for c in self.cases], "lac_effect": [e.to_dict() for e in self.lac_effect]}
@@ -205,16 +233,31 @@ def manoeuvre_at(name: str, speed_mps: float, road_friction: float, amplitude_ra
     raise ValueError(f"unknown manoeuvre {name!r}; expected one of {', '.join(STUDY_MANOEUVRES)}")
 
 
-def _run_one(plant: PlantParameters, controller: np.ndarray, man: manoeuvres.Manoeuvre
-             ) -> tuple[CaseMetrics, SimulationResult]:
-    result = manoeuvres.run(plant, controller, man)
+def _run_one(plant: PlantParameters, controller: np.ndarray, man: manoeuvres.Manoeuvre,
+             driver: np.ndarray | None = None) -> tuple[CaseMetrics, SimulationResult]:
+    result = manoeuvres.run(plant, controller, man, driver=driver)
     return evaluate(result, plant, man), result
 
 
 def _speed_sweep(plant: PlantParameters, controller: np.ndarray, name: str, speeds_kmh: Sequence[float],
-                 road_friction: float) -> list[bool]:
+                 road_friction: float, driver: np.ndarray | None = None) -> list[bool]:
     """Pass/fail at each entry speed [km/h] (a pool task)."""
-    return [_run_one(plant, controller, manoeuvre_at(name, v / 3.6, road_friction))[0].passed for v in speeds_kmh]
+    return [_run_one(plant, controller, manoeuvre_at(name, v / 3.6, road_friction), driver)[0].passed
+            for v in speeds_kmh]
+
+
+def trace_speed_kmh(speeds_kmh: Sequence[float], nominal_passed: Sequence[bool], lac_passed: Sequence[bool],
+                    study_speed_kmh: float) -> float:
+    """The entry speed [km/h] at which to show why ESP nominal and ESP with LAC differ: of the contiguous
+    runs of grid speeds where one passes and the other fails, the one nearest ``study_speed_kmh``, and
+    its middle speed (the upper one of two); ``study_speed_kmh`` when they never differ."""
+    differ = [a != b for a, b in zip(nominal_passed, lac_passed, strict=True)]
+    runs = pass_bands(speeds_kmh, differ)
+    if not runs:
+        return float(study_speed_kmh)
+    start, end = min(runs, key=lambda run: min(abs(run[0] - study_speed_kmh), abs(run[1] - study_speed_kmh)))
+    inside = [float(v) for v in speeds_kmh if start <= v <= end]
+    return inside[len(inside) // 2]
 
 
 def sine_with_dwell_series(plant: PlantParameters, controller: np.ndarray, amplitude_a_rad: float, speed_mps: float,
@@ -245,6 +288,7 @@ class _CaseSetup:
     plant: PlantParameters
     controller: np.ndarray
     setting: ControllerSetting | None
+    driver: np.ndarray
 
 
 def case_controller(sheet: VehicleDataSheet, lac: LoadAdaptiveControl, case: str, mass_estimate_kg: float,
@@ -271,14 +315,18 @@ def run_esp_study(sheet: VehicleDataSheet, table: GainTable, *, truth: PlantPara
                   road_friction: float = 0.9, load_behind_rear_axle_m: float = 0.4,
                   speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH, with_bands: bool = True,
                   lac_threshold_kg: float = 100.0, settings: EspSettings = DEFAULT_SETTINGS,
-                  workers: int = 1) -> EspStudy:
+                  workers: int = 1, driver: str = "fixed") -> EspStudy:
     """Run the study on the test vehicle ``truth`` (default: the simulator's TrueVehicle when the data
     sheet is its, else :meth:`PlantParameters.hidden_truth`).
 
     mass_estimates_kg: total mass LAC sees per extra load [kg] (default: the true mass).
     speed_kmh: the study speed of the verdicts [km/h]; speeds_kmh: the pass-band grid [km/h];
     with_bands: False skips the speed sweeps; workers: processes for the sweeps.
+    driver: the closed-loop driver of ISO 3888-1/-2, ``fixed`` (tuned once on the unloaded car without ESP,
+    issue 12 item C) or ``adapted`` (the same driver after learning each loaded car: :mod:`pipelines.esp.driver`).
     """
+    if driver not in DRIVERS:
+        raise ValueError(f"unknown driver {driver!r}; expected one of {', '.join(DRIVERS)}")
     truth = truth or truth_plant(sheet)
     lac = LoadAdaptiveControl(table, sheet.nominal_mass_kg, threshold_kg=lac_threshold_kg)
     speed = speed_kmh / 3.6
@@ -287,22 +335,23 @@ def run_esp_study(sheet: VehicleDataSheet, table: GainTable, *, truth: PlantPara
     for load in loads_kg:
         plant = loaded(truth, load, load_behind_rear_axle_m)
         estimate = (mass_estimates_kg or {}).get(load, plant.mass_kg)
+        steering = driver_for(driver, plant, truth)
         for case in CASES:
             controller, setting = case_controller(sheet, lac, case, estimate, settings)
             settings_used[(load, case)] = setting
             for name in manoeuvre_names:
-                setups.append(_CaseSetup(name, load, case, plant, controller, setting))
+                setups.append(_CaseSetup(name, load, case, plant, controller, setting, steering))
     # the speed sweeps (the bulk of the work) in a pool
     sweeps: dict[int, list[bool]] = {}
     band_jobs = [i for i, s in enumerate(setups) if with_bands and s.manoeuvre != "sine-dwell"]
     if workers > 1 and band_jobs:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = {i: pool.submit(_speed_sweep, setups[i].plant, setups[i].controller, setups[i].manoeuvre,
-                                      speeds_kmh, road_friction) for i in band_jobs}
+                                      speeds_kmh, road_friction, setups[i].driver) for i in band_jobs}
             sweeps = {i: f.result() for i, f in futures.items()}
     else:
         sweeps = {i: _speed_sweep(setups[i].plant, setups[i].controller, setups[i].manoeuvre, speeds_kmh,
-                                  road_friction) for i in band_jobs}
+                                  road_friction, setups[i].driver) for i in band_jobs}
     # sine with dwell amplitude A per load: the vehicle without ESP (same amplitudes for every case)
     amplitude_a: dict[float, float] = {}
     for load in loads_kg:
@@ -329,7 +378,7 @@ def run_esp_study(sheet: VehicleDataSheet, table: GainTable, *, truth: PlantPara
                                    **common))
             simulations[(s.manoeuvre, s.extra_load_kg, s.case)] = last
             continue
-        metric, result = _run_one(s.plant, s.controller, manoeuvre_at(s.manoeuvre, speed, road_friction))
+        metric, result = _run_one(s.plant, s.controller, manoeuvre_at(s.manoeuvre, speed, road_friction), s.driver)
         simulations[(s.manoeuvre, s.extra_load_kg, s.case)] = result
         cases.append(StudyCase(
             passed=metric.passed, reason=metric.reason,
@@ -338,12 +387,40 @@ def run_esp_study(sheet: VehicleDataSheet, table: GainTable, *, truth: PlantPara
             peak_sideslip_rate_deg_s=math.degrees(metric.peak_sideslip_rate_rad_s), cones_hit=metric.cones_hit,
             lateral_offset_reached_m=metric.lateral_offset_reached_m,
             yaw_rate_rms_error_rad_s=metric.yaw_rate_rms_error_rad_s, **common))
+    traces = _lane_change_traces(setups, sweeps, speeds_kmh, speed_kmh, road_friction)
     step = float(np.min(np.diff(speeds_kmh))) if len(speeds_kmh) > 1 else 0.0
     effects = tuple(lac_effect([c for c in cases if c.manoeuvre == name and c.extra_load_kg == load], step, with_bands)
                     for name in manoeuvre_names for load in loads_kg)
     return EspStudy(cases=tuple(cases), lac_effect=effects, speed_kmh=speed_kmh, road_friction=road_friction,
                     load_behind_rear_axle_m=load_behind_rear_axle_m, speeds_kmh=tuple(float(v) for v in speeds_kmh),
-                    vehicle_width_m=truth.vehicle_width_m, simulations=simulations, settings=settings_used)
+                    vehicle_width_m=truth.vehicle_width_m, simulations=simulations, settings=settings_used,
+                    traces=traces, driver=driver)
+
+
+def _lane_change_traces(setups: Sequence[_CaseSetup], sweeps: dict[int, list[bool]], speeds_kmh: Sequence[float],
+                        study_speed_kmh: float, road_friction: float) -> dict[tuple[str, float], LaneChangeTraces]:
+    """Each closed-loop lane change and load with all three cases: the runs at :func:`trace_speed_kmh`."""
+    traces: dict[tuple[str, float], LaneChangeTraces] = {}
+    groups: dict[tuple[str, float], dict[str, int]] = {}
+    for i, s in enumerate(setups):
+        if s.manoeuvre in CLOSED_LOOP_MANOEUVRES:
+            groups.setdefault((s.manoeuvre, s.extra_load_kg), {})[s.case] = i
+    for (name, load), index in groups.items():
+        if set(index) != set(CASES):
+            continue
+        nominal, with_lac = sweeps.get(index["esp_nominal"]), sweeps.get(index["esp_lac"])
+        speed = (trace_speed_kmh(speeds_kmh, nominal, with_lac, study_speed_kmh) if nominal and with_lac
+                 else float(study_speed_kmh))
+        plant = setups[index["no_esp"]].plant
+        cones = manoeuvres.course_of(name, plant.vehicle_width_m).cones()
+        simulations, metrics, hit = {}, {}, {}
+        for case, i in index.items():
+            s = setups[i]
+            metrics[case], simulations[case] = _run_one(s.plant, s.controller,
+                                                        manoeuvre_at(name, speed / 3.6, road_friction), s.driver)
+            hit[case] = cones_hit_mask(simulations[case], s.plant, cones)
+        traces[(name, float(load))] = LaneChangeTraces(name, float(load), speed, plant, cones, simulations, metrics, hit)
+    return traces
 
 
 def truth_plant(sheet: VehicleDataSheet) -> PlantParameters:
@@ -502,7 +579,8 @@ def sensitivity_variants(truth: PlantParameters) -> dict[str, PlantParameters]:
 def sensitivity_table(sheet: VehicleDataSheet, table: GainTable, truth: PlantParameters | None = None, *,
                       extra_load_kg: float = 500.0, load_positions_m: Sequence[float] = (0.0, 0.4, 0.8),
                       manoeuvre_names: Sequence[str] = ("dlc", "iso3888-1", "sine-dwell"), workers: int = 1,
-                      speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH[::2]) -> list[dict[str, Any]]:
+                      speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH[::2], driver: str = "fixed"
+                      ) -> list[dict[str, Any]]:
     """LAC's effect at ``extra_load_kg`` per plant variant and load position: rows ``variant,
     load_behind_rear_axle_m`` + the :class:`LacEffect` fields.  Does the effect keep its sign?"""
     truth = truth or truth_plant(sheet)
@@ -511,7 +589,8 @@ def sensitivity_table(sheet: VehicleDataSheet, table: GainTable, truth: PlantPar
         positions = load_positions_m if name == "baseline" else (0.4,)
         for position in positions:
             study = run_esp_study(sheet, table, truth=plant, loads_kg=(extra_load_kg,), manoeuvre_names=manoeuvre_names,
-                                  load_behind_rear_axle_m=position, speeds_kmh=speeds_kmh, workers=workers)
+                                  load_behind_rear_axle_m=position, speeds_kmh=speeds_kmh, workers=workers,
+                                  driver=driver)
             for effect in study.lac_effect:
                 rows.append({"variant": name, "load_behind_rear_axle_m": position, **effect.to_dict()})
     return rows

@@ -14,10 +14,12 @@ peak memory, ``VmHWM``, is the case's own, imports included):
 - ``ours``: ``logtools.read_frames`` + ``logtools.decode`` on the whole file.
 - ``asammdf`` (MF4 only): ``MDF.extract_bus_logging`` with the same DBC, on the whole file.
 - ``first`` (BLF, candump): ``ours`` as the first call of a fresh process, no warm-up read (what a
-  one-file ``pipelines decode`` or a fresh worker pays: numba's start-up, if the reader needs numba),
-  on a log of ``--first-frames`` frames (goal: 20x the per-frame path, its time extrapolated to
-  that log); imports are timed apart and not counted; the start-up is this time minus a warm
-  call's on the same log in the same process (printed).
+  one-file ``pipelines decode`` or a fresh worker pays: numba's start-up, if the reader needs numba,
+  and the first touch of every page of memory the call uses), on a log of ``--first-frames`` frames
+  (goal: 20x the per-frame path, its time extrapolated to that log); imports, the format's reader
+  module included (``read_frames`` imports it lazily), are timed apart and not counted (the
+  reader's import time is printed); the start-up is this time minus a warm call's on the same log
+  in the same process (printed).
 - ``stream`` (``--stream-frames``): ``pipelines decode LOG --dbc DBC -o OUT`` (per-message Parquet,
   streamed by ``logtools.stream.stream_decode``, ``--chunk-frames`` per chunk) in its own process
   on BLF logs of 10 M and 50 M frames (written container by container under the work folder, never
@@ -191,13 +193,20 @@ def run_case(case: str, kind: str, path: Path, warm: Path, limit: int, repeat: i
         return {"seconds": seconds, "frames": summary["frames"],
                 "decoded_rows": sum(entry["frames"] for entry in summary["messages"]), "peak_mb": _peak_rss_mb()}
     if case == "first":
+        # The format's reader module is imported here, untimed like every other import (it is
+        # imported lazily by read_frames; its import time is returned apart).
+        import importlib
+
+        start = time.perf_counter()
+        importlib.import_module(f"logtools.readers.{kind}")
+        reader_import = time.perf_counter() - start
         start = time.perf_counter()
         count, rows = ours()  # no warm-up: the process's first read and decode
         first = time.perf_counter() - start
         start = time.perf_counter()
         ours()
         return {"seconds": first, "warm_seconds": time.perf_counter() - start, "frames": count, "decoded_rows": rows,
-                "peak_mb": _peak_rss_mb()}
+                "peak_mb": _peak_rss_mb(), "reader_import_seconds": reader_import, "load": os.getloadavg()[0]}
     if case == "ours":
         decode(read_frames(warm), dbc)  # imports, numba caches
         run = ours
@@ -298,7 +307,8 @@ def main() -> None:
                 print(f"{kind:8} {label:48} {seconds:9.2f} {rate:10.2f} {result['peak_mb']:8.0f} {reference / seconds:6.1f}x")
                 if case == "first":
                     print(f"{'':8} {'  start-up: first call - warm call, same log':48} "
-                          f"{seconds - result['warm_seconds']:9.3f}")
+                          f"{seconds - result['warm_seconds']:9.3f}   (reader module import, untimed: "
+                          f"{result['reader_import_seconds']:.3f} s)")
             if kind == "blf":
                 decoded_share = measured["ours"]["decoded_rows"] / len(frames)
             if kind == "mf4":

@@ -409,14 +409,24 @@ def decode(
             for key, count in zip(other.tolist(), other_counts.tolist(), strict=True):
                 report.unknown_frames[(key & 0xFFFFFFFF, bool(key >> 32))] = count
     report.n_decoded = int(len(codes) - counts[unknown_code])
-    # per bus, with one O(n) bincount (bus numbers are small integers)
-    lowest = int(frames.bus.min())
-    offset_bus = frames.bus.astype(np.intp) - lowest
-    if counts[unknown_code]:  # (bus, unknown) pairs counted by one bincount
-        pairs = np.bincount(2 * offset_bus + ~matched, minlength=2 * int(offset_bus.max()) + 2).reshape(-1, 2)
-        per_bus, unknown_per_bus = pairs.sum(axis=1), pairs[:, 1]
+    # Frames per bus (bus numbers are small integers): a few buses by one comparison each (no
+    # log-length integer temporaries), many by one bincount.
+    lowest, highest = int(frames.bus.min()), int(frames.bus.max())
+    unknown_rows_of = ~matched if counts[unknown_code] else None
+    if highest - lowest < 8:
+        per_bus = np.zeros(highest - lowest + 1, np.int64)
+        unknown_per_bus = np.zeros_like(per_bus) if unknown_rows_of is not None else None
+        for index in range(highest - lowest + 1):
+            on_bus = frames.bus == index + lowest
+            per_bus[index] = np.count_nonzero(on_bus)
+            if unknown_per_bus is not None and per_bus[index]:
+                unknown_per_bus[index] = np.count_nonzero(on_bus & unknown_rows_of)
     else:
-        per_bus, unknown_per_bus = np.bincount(offset_bus), None
+        offset_bus = frames.bus.astype(np.intp) - lowest
+        per_bus = np.bincount(offset_bus)
+        unknown_per_bus = (
+            np.bincount(offset_bus[unknown_rows_of], minlength=len(per_bus)) if unknown_rows_of is not None else None
+        )
     for index in np.flatnonzero(per_bus).tolist():
         report.frames_by_bus[index + lowest] = int(per_bus[index])
         if unknown_per_bus is not None and unknown_per_bus[index]:

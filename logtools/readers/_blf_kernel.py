@@ -167,14 +167,14 @@ def _walk(buf, start, k0, time_s, bus, frame_id, is_ext, is_fd, length, data, is
     return k, objects, remote, error_frames, other, has_fd, 0, pos
 
 
-def walk_containers(pieces: list[bytes], arrays: tuple[np.ndarray, ...]):
+def walk_containers(pieces: list[bytes | bytearray], arrays: tuple[np.ndarray, ...]):
     """Walk every container's content in turn; an object split across containers is joined alone.
 
     Returns (frames, objects, remote, error frames, other objects, status, (container, offset)).
     Avoids concatenating the whole decompressed stream (one copy of ~48 bytes per frame).
     """
     k = objects = remote = error_frames = other = 0
-    carry = b""
+    carry: bytes | bytearray = b""
     for index, piece in enumerate(pieces):
         start = 0
         if carry:

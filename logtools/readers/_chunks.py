@@ -254,7 +254,7 @@ def iter_blf(path: Path, chunk_frames: int, options: dict[str, Any]) -> Iterator
         start_time = blf._systemtime(header[14:22])
         stated_objects = header[12]
         pos = header[1]
-        batch: list[bytes] = []
+        batch: list[bytes | bytearray] = []
         batch_total = 0
         carry = b""
         objects = frames_read = 0
@@ -318,7 +318,7 @@ def iter_blf(path: Path, chunk_frames: int, options: dict[str, Any]) -> Iterator
             yield empty
 
 
-def _walk_batch(path: Path, pieces: list[bytes], last: bool) -> tuple[Frames, int, bytes]:
+def _walk_batch(path: Path, pieces: list[bytes | bytearray], last: bool) -> tuple[Frames, int, bytes]:
     """(frames, objects, bytes of an object cut off at the end) of one batch of container contents."""
     from logtools.readers import blf
 

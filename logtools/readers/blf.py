@@ -50,7 +50,7 @@ try:  # libdeflate (the ``deflate`` package): whole-buffer inflate of a known si
     from deflate import DeflateError as _DeflateError
     from deflate import zlib_decompress as _inflate_sized
 except ImportError:  # pragma: no cover - depends on the environment
-    _inflate_sized = None
+    _inflate_sized = None  # type: ignore[assignment]
 try:  # isal: ISA-L's inflate with zlib's API and output, twice zlib's speed (the fall-back)
     from isal.isal_zlib import decompress as _decompress
     from isal.isal_zlib import error as _isal_error
@@ -121,11 +121,11 @@ def _systemtime(values: tuple[int, ...]) -> float | None:
     return calendar.timegm((year, month, day, hour, minute, second)) + millis / 1000.0
 
 
-def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes, str]:
+def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes | bytearray, str]:
     """(content, "") or (b"", what is wrong) for one container."""
     _, method, uncompressed, body = container
+    content: bytes | bytearray | None = None
     if method == 2:
-        content = None
         if _inflate_sized is not None and 0 < uncompressed <= min(1032 * len(body) + 64, _SIZED_INFLATE_MAX_BYTES):
             try:
                 content = _inflate_sized(body, uncompressed)
@@ -140,12 +140,13 @@ def _inflate(container: tuple[int, int, int, memoryview]) -> tuple[bytes, str]:
         content = bytes(body)
     else:
         return b"", f"unknown container compression method {method} (expected 0 or 2)"
+    assert content is not None
     if uncompressed and len(content) != uncompressed:
         return b"", f"container holds {len(content)} bytes, its header states {uncompressed}"
     return content, ""
 
 
-def _inflated_or_none(container: tuple[int, int, int, memoryview]) -> bytes | None:
+def _inflated_or_none(container: tuple[int, int, int, memoryview]) -> bytes | bytearray | None:
     """One container's content, or None if it does not inflate to the size its header states."""
     content, problem = _inflate(container)
     return None if problem else content
@@ -317,7 +318,7 @@ def read_blf(
         _numpy_bytes += total
     else:
         contents = [_inflate(container) for container in containers]
-        pieces: list[bytes] = []
+        pieces: list[bytes | bytearray] = []
         container_offsets: list[int] = []  # file byte offset of each container
         for (offset, _, _, _), (content, problem) in zip(containers, contents, strict=True):
             if problem:

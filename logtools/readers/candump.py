@@ -79,7 +79,7 @@ def _decimal(digits: np.ndarray) -> np.ndarray:
     return value
 
 
-def _parse_regular(buf: np.ndarray, max_line_bytes: int):
+def _parse_regular(buf: np.ndarray, max_line_bytes: int, anchor: tuple[int, float] | None = None):
     """The frames of a regular candump log in numpy, or None: then the compiled parser reads the file.
 
     Regular: every line ``(<seconds>.<fraction>) <interface> <ID>#<hex data>\n`` with one space
@@ -104,9 +104,7 @@ def _parse_regular(buf: np.ndarray, max_line_bytes: int):
         # every column is checked, so a line of another length cannot pass.
         block = buf.reshape(-1, first_width + 1)
         if np.all(block[:, first_width] == 10):
-            parsed = _parse_block(block, first_width)
-            if parsed is not None:
-                return _with_buses(parsed, block)
+            return _parse_in_batches(block, first_width, anchor)
     ends = np.flatnonzero(buf == 10)
     n = ends.size
     starts = np.empty(n, np.int64)
@@ -128,7 +126,15 @@ def _parse_regular(buf: np.ndarray, max_line_bytes: int):
         if parsed is None:
             return None
         seconds[rows], fraction[rows], frame_id[rows], extended[rows], length[rows], data[rows], keys[rows] = parsed
-    return _with_buses((seconds, fraction, frame_id, extended, length, data, keys), buf, starts)
+    numbered = _with_buses((seconds, fraction, frame_id, extended, length, data, keys), buf, starts)
+    if numbered is None:
+        return None
+    seconds, fraction, bus, frame_id, extended, data, names, length = numbered
+    clock = anchor if anchor is not None else (int(seconds[0]), float(fraction[0]))
+    time_s = np.subtract(seconds, clock[0], dtype=np.float64)  # exact: integers below 2**53
+    time_s += fraction
+    time_s -= clock[1]
+    return time_s, clock, bus, frame_id, extended, data, names, length
 
 
 def _with_buses(parsed: tuple, raw: np.ndarray, starts: np.ndarray | None = None):
@@ -148,6 +154,56 @@ def _with_buses(parsed: tuple, raw: np.ndarray, starts: np.ndarray | None = None
         line = raw[first].tobytes() if starts is None else raw[starts[first] : starts[first] + 4096].tobytes()
         names[len(names)] = line.split(b"\n", 1)[0].split(b" ")[1].decode("ascii")
     return seconds, fraction, bus, frame_id, extended, data, names, length
+
+
+# Lines parsed per numpy pass: about 1.5 MB of text, so that the pass's temporaries stay in the CPU
+# cache and are reused from one batch to the next (fresh memory costs a page fault per 4 kB: most
+# of what a process's first call used to pay over the next ones).
+_BATCH_LINES = 1 << 15
+
+
+def _parse_in_batches(block: np.ndarray, width: int, anchor: tuple[int, float] | None):
+    """``_parse_regular``'s result for a (lines, width + 1) byte matrix of equal-length lines, parsed
+    ``_BATCH_LINES`` lines at a time (each batch checked with the layout of its own first line): per
+    batch the time from the clock (``anchor``, else the first line's) and the bus numbers (interfaces
+    in order of first appearance), so that no whole-file temporaries are made; or None."""
+    count = len(block)
+    time_s = np.empty(count, np.float64)
+    bus = np.empty(count, np.int16)
+    frame_id = np.empty(count, np.uint32)
+    extended = np.empty(count, np.bool_)
+    length = np.empty(count, np.uint8)
+    data = np.empty((count, 8), np.uint8)
+    numbers: dict[int, int] = {}  # interface name key -> bus number
+    names: dict[int, str] = {}
+    clock = anchor
+    for start in range(0, count, _BATCH_LINES):
+        lines = block[start : start + _BATCH_LINES]
+        parsed = _parse_block(lines, width)
+        if parsed is None:
+            return None
+        seconds, fraction, ids, ext, nbytes, payload, keys = parsed
+        rows = slice(start, start + len(lines))
+        if clock is None:
+            clock = (int(seconds[0]), float(fraction[0]))
+        part = time_s[rows]
+        np.subtract(seconds, clock[0], out=part, dtype=np.float64)  # exact: integers below 2**53
+        part += fraction
+        part -= clock[1]
+        frame_id[rows], extended[rows], length[rows], data[rows] = ids, ext, nbytes, payload
+        left = np.arange(len(lines))
+        while left.size:  # a few interfaces: one comparison each
+            first = int(left[0])
+            key = int(keys[first])
+            if key not in numbers:
+                if len(numbers) == 256:
+                    return None
+                numbers[key] = len(numbers)
+                names[numbers[key]] = lines[first].tobytes().split(b" ")[1].decode("ascii")
+            hit = keys[left] == keys[first]
+            bus[start + left[hit]] = numbers[key]
+            left = left[~hit]
+    return time_s, clock, bus, frame_id, extended, data, names, length
 
 
 def _parse_block(block: np.ndarray, width: int):
@@ -236,11 +292,12 @@ def parse_candump(
     # it to compare both paths).
     global _numpy_bytes
     fresh = "logtools.readers._candump_kernel" not in sys.modules
-    regular = _parse_regular(buf, max_line_bytes) if fresh else None
+    regular = _parse_regular(buf, max_line_bytes, anchor) if fresh else None
     _numpy_bytes += len(raw) if regular is not None else 0
     if regular is not None:
-        seconds, fraction, bus, frame_id, is_ext, data, names, length = regular
-        count = len(seconds)
+        relative_time, anchor, bus, frame_id, is_ext, data, names, length = regular  # time from the clock anchor
+        count = len(relative_time)
+        seconds, fraction = np.zeros(0, np.int64), np.zeros(0)
         is_fd = np.zeros(count, bool)
         flags = [np.zeros(count, bool) for _ in range(3)]
         error_seconds, error_fraction, error_bus = np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int16)
@@ -296,9 +353,12 @@ def parse_candump(
     if count or anchor is not None:
         sec0, frac0 = anchor if anchor is not None else (int(sec[0]), float(frac[0]))
         metadata["clock_anchor"] = (sec0, frac0)  # the first frame's (seconds, fraction): chunks share it
-        time_s = (sec - sec0).astype(np.float64)
-        time_s += frac
-        time_s -= frac0
+        if regular is not None:
+            time_s = relative_time
+        else:
+            time_s = np.subtract(sec, sec0, dtype=np.float64)  # exact: integers below 2**53, as (sec - sec0) is
+            time_s += frac
+            time_s -= frac0
         error_time = (error_sec - sec0).astype(np.float64) + (error_frac - frac0)
         first = float(sec0) + float(frac0)
         if first >= _EPOCH_PLAUSIBLE_S:

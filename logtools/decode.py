@@ -141,7 +141,9 @@ def _raw_values(signal: Signal, layout: _Layout, data: np.ndarray, words: dict[s
     mask = _mask(signal.length)
     if words is not None and layout.word_shift >= 0:
         word = words["little_endian" if signal.byte_order == "little_endian" else "big_endian"]
-        return (word >> np.uint64(layout.word_shift)) & mask
+        raw = word >> np.uint64(layout.word_shift)
+        raw &= mask
+        return raw
     raw = np.zeros(data.shape[0], np.uint64)
     for offset, shift in enumerate(layout.shifts):
         if shift >= 64 or shift <= -8:
@@ -163,9 +165,13 @@ def _to_number(signal: Signal, raw: np.ndarray) -> np.ndarray:
     if signal.is_signed:
         if length == 64:
             return raw.view(np.int64)
-        sign = (raw >> np.uint64(length - 1)) & np.uint64(1)
-        # Two's complement: subtract 2**length where the sign bit is set.
-        return raw.astype(np.int64) - (sign.astype(np.int64) << np.int64(length))
+        # Two's complement: (raw ^ 2**(length-1)) - 2**(length-1) subtracts 2**length where the
+        # sign bit is set (raw < 2**length), in two in-place passes.
+        sign_bit = np.int64(1 << (length - 1))
+        number = raw.astype(np.int64)
+        number ^= sign_bit
+        number -= sign_bit
+        return number
     return raw
 
 
@@ -176,8 +182,13 @@ def _physical(signal: Signal, number: np.ndarray) -> np.ndarray:
         if scale == 1 and offset == 0:
             return number
         if signal.length < 53:  # the product stays exact in int64
-            return number.astype(np.int64) * np.int64(int(scale)) + np.int64(int(offset))
-    return number.astype(np.float64) * float(scale) + float(offset)
+            physical = number.astype(np.int64)  # a copy: ``number`` may be the cached raw bits
+            physical *= np.int64(int(scale))
+            physical += np.int64(int(offset))
+            return physical
+    physical = np.multiply(number, float(scale), dtype=np.float64)  # as number.astype(float64) * scale
+    physical += float(offset)
+    return physical
 
 
 def _words(data: np.ndarray) -> dict[str, np.ndarray]:
@@ -379,8 +390,9 @@ def decode(
             standard_codes[key] = code
     frame_ids = frames.frame_id
     by_table = ~frames.is_extended & (frame_ids < 0x800)
-    if by_table.all():
-        codes = standard_codes[frame_ids]
+    all_standard = bool(by_table.all())
+    if all_standard:
+        codes = standard_codes.take(frame_ids)
     else:
         codes = np.full(len(frame_ids), unknown_code, code_type)
         codes[by_table] = standard_codes[frame_ids[by_table]]
@@ -393,17 +405,21 @@ def decode(
     matched = codes != unknown_code
     _match_j1939(frames, ordered_messages, matched, codes, j1939)
     order = np.argsort(codes, kind="stable")
-    counts = np.bincount(codes, minlength=unknown_code + 1)
+    # Frames per 11-bit ID by one bincount of the IDs: the unknown IDs' counts, and (when every ID
+    # is an 11-bit one) the messages' counts too, summed per code over the 2048-entry table.
+    per_id = np.bincount(frame_ids if all_standard else frame_ids[by_table], minlength=0x800)
+    if all_standard:
+        counts = np.zeros(unknown_code + 1, np.int64)
+        np.add.at(counts, standard_codes.astype(np.intp), per_id)
+    else:
+        counts = np.bincount(codes, minlength=unknown_code + 1)
     starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
 
     if counts[unknown_code]:
-        unknown_rows = ~matched
-        # 11-bit IDs by one bincount of the IDs (no 64-bit keys for them), the others by np.unique.
-        per_id = np.bincount(frame_ids[unknown_rows & by_table], minlength=0x800)
-        for frame_id in np.flatnonzero(per_id):
-            report.unknown_frames[(int(frame_id), False)] = int(per_id[frame_id])
-        rest = unknown_rows & ~by_table
-        if rest.any():
+        for frame_id in np.flatnonzero(per_id * (standard_codes == unknown_code)).tolist():
+            report.unknown_frames[(frame_id, False)] = int(per_id[frame_id])
+        rest = None if all_standard else ~matched & ~by_table
+        if rest is not None and rest.any():
             unknown_keys = frame_ids[rest].astype(np.uint64) | (frames.is_extended[rest].astype(np.uint64) << np.uint64(32))
             other, other_counts = np.unique(unknown_keys, return_counts=True)
             for key, count in zip(other.tolist(), other_counts.tolist(), strict=True):

@@ -162,14 +162,14 @@ def duplicate_mask(frames: Frames) -> np.ndarray:
     mask = np.zeros(n, bool)
     if n < 2:
         return mask
-    follower = np.flatnonzero(time_s[1:] == time_s[:-1]) + 1  # frames with the previous frame's time
-    if follower.size == 0:
+    # follows[k + 1]: frame k + 1 has frame k's time (padded with False at both ends), so that for
+    # frame i, follows[i] says it continues a run, follows[i - 1] / follows[i + 1] its neighbours do.
+    follows = np.zeros(n + 1, bool)
+    np.equal(time_s[1:], time_s[:-1], out=follows[1:n])
+    if not follows.any():
         return mask
-    linked = follower[1:] == follower[:-1] + 1
-    after = np.concatenate([[False], linked])  # the frame before is a follower too: a run of three or more
-    before = np.concatenate([linked, [False]])  # the frame after is a follower too
-    pair = ~after & ~before
-    second = follower[pair]
+    into, before, after = follows[1:n], follows[: n - 1], follows[2:]  # frames 1 .. n - 1
+    second = np.flatnonzero(into & ~before & ~after) + 1  # second frames of runs of two
     if second.size:
         first_of = second - 1
         equal = (
@@ -182,23 +182,24 @@ def duplicate_mask(frames: Frames) -> np.ndarray:
             valid = np.arange(frames.data.shape[1])[None, :] < frames.length[candidates][:, None]
             same_data = np.all((frames.data[candidates - 1] == frames.data[candidates]) | ~valid, axis=1)
             mask[candidates[same_data]] = True
-    if pair.all():
-        return mask
     # Longer runs: their frames in order, each with its run's number.
-    heads = follower[~after & before] - 1
-    member = np.zeros(n, bool)
-    member[heads] = True
-    member[follower[~pair]] = True
-    rows = np.flatnonzero(member)
-    is_head = np.zeros(len(rows), bool)
-    is_head[np.searchsorted(rows, heads)] = True
-    run = np.cumsum(is_head)
-    coarse = (run << 34) | (frames.bus[rows].astype(np.int64) & 0x3) << 32 | frames.frame_id[rows].astype(np.int64)
-    order = np.argsort(coarse, kind="stable")  # nearly sorted already (by run): timsort is fast on it
-    ordered = coarse[order]
-    twice = ordered[1:] == ordered[:-1]
-    if not twice.any():
+    starts_long = into & ~before & after  # frame i + 1 is the second frame of a run of three or more
+    if not starts_long.any():
         return mask
+    member = np.zeros(n, bool)
+    member[1:] = into & (before | after)
+    member[:-1] |= starts_long  # the runs' first frames
+    is_head = np.zeros(n, bool)
+    is_head[:-1] = starts_long
+    rows = np.flatnonzero(member)
+    coarse = np.cumsum(is_head[rows])  # run number
+    coarse <<= 34
+    coarse |= (frames.bus[rows].astype(np.int64) & 0x3) << 32
+    coarse |= frames.frame_id[rows]
+    if not np.any((ordered := np.sort(coarse))[1:] == ordered[:-1]):
+        return mask  # no run holds a bus and ID twice (the usual case): no duplicate in the long runs
+    order = np.argsort(coarse, kind="stable")
+    twice = coarse[order][1:] == coarse[order][:-1]
     pick = np.zeros(len(rows), bool)
     pick[1:] |= twice
     pick[:-1] |= twice

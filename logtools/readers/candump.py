@@ -71,7 +71,13 @@ _NAME_BYTE[[35, 40, 41, 46]] = False
 
 
 def _decimal(digits: np.ndarray) -> np.ndarray:
-    """Value of each row of decimal digit values (uint8, (n, width)), as int64; two digits per step."""
+    """Value of each row of decimal digit values (uint8, (n, width)), as int64.
+
+    Up to 15 digits by one float64 matrix-vector product with the powers of ten (every product
+    and partial sum is an integer below 2**53, so exact in any summation order), else digit by digit.
+    """
+    if digits.shape[1] <= 15:
+        return (digits.astype(np.float64) @ (10.0 ** np.arange(digits.shape[1] - 1, -1, -1))).astype(np.int64)
     value = np.zeros(len(digits), np.int64)
     for column in range(digits.shape[1]):
         value *= 10
@@ -179,7 +185,7 @@ def _parse_in_batches(block: np.ndarray, width: int, anchor: tuple[int, float] |
     clock = anchor
     for start in range(0, count, _BATCH_LINES):
         lines = block[start : start + _BATCH_LINES]
-        parsed = _parse_block(lines, width)
+        parsed = _parse_block(lines, width, check_names=False)
         if parsed is None:
             return None
         seconds, fraction, ids, ext, nbytes, payload, keys = parsed
@@ -195,6 +201,8 @@ def _parse_in_batches(block: np.ndarray, width: int, anchor: tuple[int, float] |
         while left.size:  # a few interfaces: one comparison each
             first = int(left[0])
             key = int(keys[first])
+            if not _name_ok(lines[first]):  # each distinct name of each batch, once
+                return None
             if key not in numbers:
                 if len(numbers) == 256:
                     return None
@@ -206,9 +214,14 @@ def _parse_in_batches(block: np.ndarray, width: int, anchor: tuple[int, float] |
     return time_s, clock, bus, frame_id, extended, data, names, length
 
 
-def _parse_block(block: np.ndarray, width: int):
+def _parse_block(block: np.ndarray, width: int, check_names: bool = True):
     """(seconds, fraction, ID, extended, length, data, name keys) of a (lines, width + 1)
-    byte matrix of equal-length candump lines, or None if one of them is not a regular line."""
+    byte matrix of equal-length candump lines, or None if one of them is not a regular line.
+
+    ``check_names=False``: the interface names' bytes are left to the caller, which checks them
+    once per distinct name key (:func:`_name_ok`); lines of one matrix share the name's width, so
+    equal keys mean equal names.
+    """
     head = block[0, :width].tobytes()
     dot, close = head.find(b"."), head.find(b")")
     space = close + 1
@@ -230,7 +243,7 @@ def _parse_block(block: np.ndarray, width: int):
     if np.any(digits > 9) or np.any(fraction_digits > 9):  # uint8: bytes below '0' wrapped round
         return None
     name_bytes = block[:, space + 1 : name_end]
-    if not np.all(_NAME_BYTE[name_bytes]):
+    if check_names and not np.all(_NAME_BYTE[name_bytes]):
         return None
     id_digits = _HEX[block[:, name_end + 1 : hash_at]]
     # the data as uint16 pairs of hex digits: one table look-up per byte
@@ -244,11 +257,18 @@ def _parse_block(block: np.ndarray, width: int):
     count = len(block)
     data = np.zeros((count, 8), np.uint8)
     data[:, : data_width // 2] = pairs
-    keys = np.zeros(count, np.uint64)
-    for j in range(name_width):
-        keys |= name_bytes[:, j].astype(np.uint64) << np.uint64(8 * j)
+    padded = np.zeros((count, 8), np.uint8)  # the name's bytes, zero-padded, as one little-endian u64
+    padded[:, :name_width] = name_bytes
+    keys = padded.view("<u8").reshape(count)
     return (_decimal(digits), _decimal(fraction_digits) / 10.0**fraction_width, frame_id.astype(np.uint32),
             np.full(count, extended), np.full(count, data_width // 2, np.uint8), data, keys)
+
+
+def _name_ok(line: np.ndarray) -> bool:
+    """The interface name of one regular line (its bytes after ") " up to the next blank) is
+    1-8 bytes the numpy path accepts (``_NAME_BYTE``)."""
+    name = line.tobytes().split(b" ")[1]
+    return 1 <= len(name) <= 8 and bool(np.all(_NAME_BYTE[np.frombuffer(name, np.uint8)]))
 
 
 def read_candump(

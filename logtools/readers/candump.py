@@ -8,8 +8,10 @@ One frame per line::
     (1436509052.249713) can0 123#R                 remote frame: skipped and counted
     (1436509052.249713) can0 20000080#0000000000000000   error frame (CAN_ERR_FLAG): skipped, counted
 
-The bytes are parsed by one compiled (numba) pass over the file into preallocated arrays: no
-Python object per frame.  Interfaces become bus numbers in order of first appearance; the names
+A regular file (``candump -l`` of a classic bus) is parsed in numpy, 32,768 equal-length lines
+at a time as one byte matrix (``_parse_regular``: no numba start-up); any other by one compiled
+(numba) pass over the file into preallocated arrays, which also makes every error message.  No
+Python object per frame either way.  Interfaces become bus numbers in order of first appearance; the names
 are in ``frames.metadata["bus_names"]``.  Timestamps that look like Unix times (after 1980) give
 ``start_time`` = the first frame's time and ``time_s`` from it; otherwise the file's own clock is kept.
 """

@@ -157,6 +157,10 @@ class InertiaWindow:
         sample_acceleration_mps2, sample_force_N, sample_speed_step_mps: 10 Hz samples of a_x,
             of T_I / r_eff less the force at the steady stretch before the ramp, and of the speed
             above that stretch's (for the anchored regression); empty without a grade reference.
+        n_references: steady stretches around the ramp used as grade references (0, 1 or 2).
+        reference_speed_mps: speed of the one before the ramp [m/s]; NaN without.
+        friction_measured_to_mps: highest speed a cruise measured this gear's friction at [m/s]
+            (-inf: none; beyond it the friction is modelled).
     """
 
     segment: Segment
@@ -168,6 +172,8 @@ class InertiaWindow:
     sample_force_N: np.ndarray = field(default_factory=lambda: np.array([]))
     sample_speed_step_mps: np.ndarray = field(default_factory=lambda: np.array([]))
     n_references: int = 0
+    reference_speed_mps: float = float("nan")
+    friction_measured_to_mps: float = float("nan")
 
 
 MIN_MASS_SPREAD_KG = 200.0
@@ -314,7 +320,7 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     force = float(np.mean(torque[ok])) / sheet.tire_effective_radius_m
     samples: tuple[np.ndarray, ...] = ()
     if grade is not None:
-        step = max(1, round(0.1 / dt))
+        step = max(1, round(SAMPLE_INTERVAL_S / dt))
         picked = np.flatnonzero(ok)[::step]
         samples = (acceleration[picked], torque[picked] / sheet.tire_effective_radius_m - grade.grade_force_N[0],
                    speed[picked] - grade.speed_mps[0])
@@ -329,13 +335,25 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
             if abs(change) > 3.0 * noise * np.sqrt(1.0 / ok.sum() + 1.0 / grade.n_samples):
                 force -= mass_kg * change
     window = InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])), force, float(np.mean(speed[ok])),
-                           n_references=0 if grade is None else len(grade.speed_mps))
+                           n_references=0 if grade is None else len(grade.speed_mps),
+                           reference_speed_mps=float("nan") if grade is None else grade.speed_mps[0],
+                           friction_measured_to_mps=measured_top_speed(friction, segment.gear))
     if samples:
         from dataclasses import replace
 
         window = replace(window, sample_acceleration_mps2=samples[0], sample_force_N=samples[1],
                          sample_speed_step_mps=samples[2])
     return window
+
+
+def measured_top_speed(friction: FrictionCalibration, gear: int) -> float:
+    """Highest speed at which a cruise measured the friction in ``gear`` [m/s]; -inf when none did."""
+    try:
+        entry = friction.gear_friction(gear)
+    except KeyError:
+        return float("-inf")
+    speeds = [v for i, v in enumerate(entry.speed_mps) if not entry.is_modelled(i)]
+    return float(max(speeds)) if speeds else float("-inf")
 
 
 # --------------------------------------------------------------------------- regression
@@ -370,6 +388,9 @@ class InertiaRegression:
     method: str = "window means"
     mass_slope: float = 0.0
     mass_slope_std: float = float("nan")
+    friction_error_slope_N_per_mps: float = 0.0
+    friction_error_from_mps: float = float("nan")
+    friction_error_to_mps: float = float("nan")
 
 
 def regress_inertia_anchored(windows: Sequence[InertiaWindow], gear: int) -> InertiaRegression:
@@ -456,6 +477,8 @@ def regress_inertia_referenced(windows: Sequence[InertiaWindow], gear: int,
     """
     masses = np.array([w.mass_kg for w in windows])
     m_ref = float(np.min(masses)) if reference_mass_kg is None else reference_mass_kg
+    if all(w.n_references == 1 for w in windows) and _speed_term_resolvable(windows):
+        return regress_inertia_speed_term(windows, gear, m_ref, min_mass_spread_kg)
     if np.ptp(masses) < min_mass_spread_kg:
         fit = regress_inertia(windows, gear, min_windows=len(windows) + 1)
         from dataclasses import replace
@@ -482,6 +505,102 @@ def regress_inertia_referenced(windows: Sequence[InertiaWindow], gear: int,
                              through_origin=False, curvature_effect=0.0,
                              method="referenced (window means, through the origin, mass-dependent)",
                              mass_slope=float(coefficients[1]), mass_slope_std=float(np.sqrt(covariance[1, 1])))
+
+
+SPEED_TERM_MIN_WINDOWS = 3
+"""Runs needed for the friction-error slope [1]."""
+SPEED_TERM_MIN_ACCELERATION_SPREAD_MPS2 = 0.3
+"""Spread of their mean a_x [m/s^2] that tells the slope (same speeds, different a_x) from m_eq."""
+SAMPLE_INTERVAL_S = 0.1
+"""Interval of a window's samples (``InertiaWindow.sample_*``) [s]."""
+
+
+def _hinge_speed(window: InertiaWindow) -> float:
+    """Where the friction's error starts to grow along the ramp [m/s]: its steady start, or the top
+    measured speed when the ramp starts inside the measured range (there the cruises hold it)."""
+    measured = window.friction_measured_to_mps
+    return max(window.reference_speed_mps, measured) if np.isfinite(measured) else window.reference_speed_mps
+
+
+def _beyond_measured(window: InertiaWindow, speed_step_mps: np.ndarray) -> np.ndarray:
+    """Speed above the hinge [m/s] (:func:`_hinge_speed`) at the samples, less the reference's (0 when at it)."""
+    hinge = _hinge_speed(window)
+    speed = window.reference_speed_mps + np.asarray(speed_step_mps, dtype=float)
+    return np.maximum(speed, hinge) - max(window.reference_speed_mps, hinge)
+
+
+def _edge_samples() -> int:
+    """Samples within the derivative filter's half window of a ramp's ends [1]."""
+    return round(0.5 * SegmentCriteria().derivative_window_s / SAMPLE_INTERVAL_S)
+
+
+def _speed_term_resolvable(windows: Sequence[InertiaWindow]) -> bool:
+    """Enough runs, each with samples left inside the filter's edges, at accelerations far enough apart."""
+    inner = 2 * _edge_samples() + 5
+    return len(windows) >= SPEED_TERM_MIN_WINDOWS and all(w.sample_force_N.size >= inner for w in windows) and \
+        float(np.ptp([w.acceleration_mps2 for w in windows])) >= SPEED_TERM_MIN_ACCELERATION_SPREAD_MPS2
+
+
+def regress_inertia_speed_term(windows: Sequence[InertiaWindow], gear: int, reference_mass_kg: float,
+                               min_mass_spread_kg: float = MIN_MASS_SPREAD_KG) -> InertiaRegression:
+    """Eq. 7 through each run's steady start with one friction-error slope per gear.
+
+    For the 10 Hz samples of run w:  T_I / r_eff - F_ref,w = (m_eq + kappa (m_w - m_ref)) a_x + d s,
+    where F_ref,w is the run's eq. 6 balance in its steady stretch before the ramp (grade, wind and the
+    friction's error there, :func:`grade_reference`) and s = max(v, v_m) - max(v_ref,w, v_m) the speed
+    beyond v_m, the highest speed a cruise measured this gear's friction at (:func:`_hinge_speed`).
+    Without a steady stretch after the ramp the friction's error along it is not measured, and beyond
+    v_m the friction comes from the loss model (``calib.loss_model``), whose slope in speed may be off
+    (it is fitted across gears).  One slope d [N/(m/s)] for all runs of the gear takes that error:
+    a_x differs between runs at the same speeds, so d and m_eq are told apart (a head wind's 2 C w per
+    m/s, opposite on the runs of a pair, averages out).  The replay adds d s to the friction
+    (``GearInertia.friction_correction_N``): the ramps carry the friction beyond the cruises at the
+    level of the last measured one.  kappa only with runs at masses ``min_mass_spread_kg`` [kg] apart.
+    Samples within the derivative filter's half window of a ramp's ends are left out.  The standard
+    error is the jackknife over runs.
+    """
+    masses = np.array([w.mass_kg for w in windows])
+    with_mass = float(np.ptp(masses)) >= min_mass_spread_kg
+    blocks, targets, owners = [], [], []
+    # the derivative filter's half window at each end of a ramp sees the throttle step or the lift-off:
+    # those samples' dv/dt is off by up to (m + m_eq) * 0.01 m/s^2, which a slope in v would take up
+    edge = _edge_samples()
+    for index, w in enumerate(windows):
+        inner = slice(edge, max(edge, w.sample_force_N.size - edge))
+        a = w.sample_acceleration_mps2[inner]
+        v = _beyond_measured(w, w.sample_speed_step_mps[inner])
+        columns = [a, v] + ([(w.mass_kg - reference_mass_kg) * a] if with_mass else [])
+        blocks.append(np.stack(columns, axis=1))
+        targets.append(w.sample_force_N[inner])
+        owners.append(np.full(a.size, index))
+    design, target, owner = np.concatenate(blocks), np.concatenate(targets), np.concatenate(owners)
+    good = np.all(np.isfinite(design), axis=1) & np.isfinite(target)
+
+    def solve(mask: np.ndarray) -> np.ndarray:
+        return np.linalg.lstsq(design[mask], target[mask], rcond=None)[0]
+
+    coefficients = solve(good)
+    count = len(windows)
+    jack = np.array([solve(good & (owner != i)) for i in range(count)])  # count >= SPEED_TERM_MIN_WINDOWS
+    spread = np.sqrt((count - 1) / count * np.sum((jack - jack.mean(axis=0)) ** 2, axis=0))
+    prediction = design[good] @ coefficients
+    total = float(np.sum((target[good] - target[good].mean()) ** 2))
+    r_squared = 1.0 - float(np.sum((target[good] - prediction) ** 2)) / total if total > 0 else float("nan")
+    x = np.array([w.acceleration_mps2 for w in windows])
+    # window points moved to the reference mass, the friction-error term taken out (plots, window means)
+    y = np.array([float(np.mean(target[owner == i] - design[owner == i, 1:] @ coefficients[1:])) for i in range(count)])
+    return InertiaRegression(gear=gear, equivalent_mass_kg=float(coefficients[0]), std_kg=float(spread[0]),
+                             intercept_N=0.0, r_squared=r_squared, curvature_t=float("nan"), acceleration_mps2=x,
+                             inertia_force_N=y, n_windows=count,
+                             duration_s=float(sum(w.segment.duration_s for w in windows)), through_origin=False,
+                             method="referenced (samples, one friction-error slope per gear"
+                                    + (", mass-dependent)" if with_mass else ")"),
+                             mass_slope=float(coefficients[2]) if with_mass else 0.0,
+                             mass_slope_std=float(spread[2]) if with_mass else float("nan"),
+                             friction_error_slope_N_per_mps=float(coefficients[1]),
+                             friction_error_from_mps=float(np.mean([_hinge_speed(w) for w in windows])),
+                             friction_error_to_mps=float(max(np.nanmax(w.sample_speed_step_mps) + w.reference_speed_mps
+                                                             for w in windows)))
 
 
 def regress_inertia(windows: Sequence[InertiaWindow], gear: int, min_windows: int = 3,
@@ -635,6 +754,12 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                      f"{TORQUE_LOSS_MASS_FACTOR_PRIOR:g} +- {TORQUE_LOSS_MASS_FACTOR_PRIOR_STD:g} (a gearbox and final "
                      f"drive passing about 97 % of the torque); ramps also with {MIN_MASS_SPREAD_KG:.0f} kg or more of ballast "
                      "measure it")
+    for r in regressions:
+        if r.friction_error_slope_N_per_mps:
+            notes.append(f"gear {r.gear}: no steady stretch after its ramps, so the friction's error along them was "
+                         f"fitted with m_eq: {r.friction_error_slope_N_per_mps:+.1f} N per m/s from "
+                         f"{r.friction_error_from_mps * 3.6:.0f} to {r.friction_error_to_mps * 3.6:.0f} km/h, which "
+                         "the replay adds to the friction (a steady stretch after each ramp measures it instead)")
     entries = []
     for r in regressions:
         out = engine_regressions.get(r.gear)
@@ -645,7 +770,10 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                                    equivalent_mass_engine_out_kg=out.equivalent_mass_kg if out else nan,
                                    std_engine_out_kg=out.std_kg if out else nan,
                                    r_squared_engine_out=out.r_squared if out else nan,
-                                   equivalent_mass_per_kg=slope, equivalent_mass_engine_out_per_kg=slope_out))
+                                   equivalent_mass_per_kg=slope, equivalent_mass_engine_out_per_kg=slope_out,
+                                   friction_slope_N_per_mps=r.friction_error_slope_N_per_mps,
+                                   friction_slope_from_mps=r.friction_error_from_mps,
+                                   friction_slope_to_mps=r.friction_error_to_mps))
     entries = model_missing_gears(entries, sheet, MODELLED_GEARS, notes)
     calibration = InertiaCalibration(
         gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),

@@ -241,6 +241,11 @@ class GearInertia:
             runs were at one mass. equivalent_mass_engine_out_per_kg: the same for the engine-out mass.
         modelled: True for a gear without constant-acceleration runs, whose masses come from the
             rotating-inertia model fitted across the calibrated gears (``calib.inertia.model_missing_gears``).
+        friction_slope_N_per_mps: the friction's error along the ramps [N/(m/s)], fitted with m_eq
+            when the ramps have a steady stretch only before them (``calib.inertia.regress_inertia_speed_term``):
+            the friction in this gear is ``friction.friction_force(v) + friction_correction_N(v)``.
+        friction_slope_from_mps, friction_slope_to_mps: the speeds it was measured between [m/s]
+            (the ramps' steady start and their top speed); NaN when not measured.
     """
 
     gear: int
@@ -256,6 +261,18 @@ class GearInertia:
     equivalent_mass_per_kg: float = 0.0
     equivalent_mass_engine_out_per_kg: float = 0.0
     modelled: bool = False
+    friction_slope_N_per_mps: float = 0.0
+    friction_slope_from_mps: float = float("nan")
+    friction_slope_to_mps: float = float("nan")
+
+    def friction_correction_N(self, speed_mps: np.ndarray | float) -> np.ndarray:
+        """Friction error measured along the ramps at ``speed_mps`` [N]: the slope times the speed above
+        the ramps' steady start, held beyond their top speed; 0 where not measured."""
+        speed = np.asarray(speed_mps, dtype=float)
+        low, high = self.friction_slope_from_mps, self.friction_slope_to_mps
+        if not (self.friction_slope_N_per_mps and np.isfinite(low) and np.isfinite(high)):
+            return np.zeros_like(speed)
+        return self.friction_slope_N_per_mps * (np.clip(speed, low, high) - low)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -106,3 +106,76 @@ def test_referenced_regression_separates_rotating_mass_and_torque_loss() -> None
     assert fit.mass_slope == pytest.approx(0.027, rel=1e-9)
     single = regress_inertia_referenced(windows[:3], 2, reference_mass_kg=1810.0)
     assert single.equivalent_mass_kg == pytest.approx(140.0, rel=1e-9) and single.mass_slope == 0.0
+
+
+def _single_reference_windows(equivalent_mass_kg: float, friction_slope_N_per_mps: float,
+                              accelerations_mps2: tuple[float, ...], reference_speed_mps: float = 2.5,
+                              top_speed_mps: float = 9.0, seed: int = 0,
+                              measured_to_mps: float = float("-inf")) -> list:
+    """Ramps from one steady start, each with 10 Hz samples of eq. 7's force less the start's balance:
+    m_eq a + d (max(v, v_m) - max(v_ref, v_m)) + noise, the analytic model of a friction measured up to
+    v_m and modelled with the wrong slope beyond."""
+    from calib.inertia import InertiaWindow
+
+    rng = np.random.default_rng(seed)
+    windows = []
+    for index, acceleration in enumerate(accelerations_mps2):
+        speed_step = np.arange(0.5, top_speed_mps - reference_speed_mps, acceleration * 0.1)
+        samples = np.full(speed_step.size, acceleration) + rng.normal(0.0, 0.02, speed_step.size)
+        beyond = np.maximum(reference_speed_mps + speed_step, measured_to_mps) \
+            - max(reference_speed_mps, measured_to_mps)
+        force = equivalent_mass_kg * samples + friction_slope_N_per_mps * beyond + rng.normal(0.0, 5.0, speed_step.size)
+        segment = Segment(kind="constant_accel", source=f"ramp{index}", start_s=0.0,
+                          end_s=float(speed_step.size) / 10.0, gear=1)
+        windows.append(InertiaWindow(segment, MASS_KG, acceleration, float(np.mean(force)),
+                                     reference_speed_mps + float(np.mean(speed_step)),
+                                     sample_acceleration_mps2=samples, sample_force_N=force,
+                                     sample_speed_step_mps=speed_step, n_references=1,
+                                     reference_speed_mps=reference_speed_mps, friction_measured_to_mps=measured_to_mps))
+    return windows
+
+
+def test_one_reference_ramps_fit_the_friction_error_slope_with_the_equivalent_mass():
+    # Analytic oracle: T_I / r_eff - F_ref = m_eq a + d (v - v_ref).  Ramps at three accelerations over
+    # the same speeds tell d from m_eq; the window-means fit through the origin puts d into m_eq.
+    from calib.inertia import regress_inertia_referenced
+
+    windows = _single_reference_windows(500.0, 9.0, (0.6, 1.0, 1.4, 0.6, 1.0, 1.4))
+    fit = regress_inertia_referenced(windows, 1)
+    assert fit.method.startswith("referenced (samples, one friction-error slope")
+    assert fit.equivalent_mass_kg == pytest.approx(500.0, rel=0.02)
+    assert fit.friction_error_slope_N_per_mps == pytest.approx(9.0, abs=0.5)
+    assert fit.friction_error_from_mps == pytest.approx(2.5)
+    biased = regress_inertia(windows, 1, min_windows=len(windows) + 1)  # the former fit of these windows
+    assert biased.equivalent_mass_kg > 1.05 * 500.0
+
+
+def test_one_acceleration_leaves_the_slope_unresolved():
+    from calib.inertia import regress_inertia_referenced
+
+    fit = regress_inertia_referenced(_single_reference_windows(500.0, 9.0, (1.0, 1.0, 1.0)), 1)
+    assert fit.friction_error_slope_N_per_mps == 0.0 and "window means" in fit.method
+
+
+def test_friction_correction_round_trips_and_holds_beyond_the_ramps():
+    from calib.results import GearInertia, InertiaCalibration
+
+    entry = GearInertia(gear=1, equivalent_mass_kg=500.0, std_kg=5.0, friction_slope_N_per_mps=9.0,
+                        friction_slope_from_mps=2.5, friction_slope_to_mps=9.0)
+    np.testing.assert_allclose(entry.friction_correction_N([1.0, 2.5, 5.0, 9.0, 20.0]),
+                               [0.0, 0.0, 22.5, 58.5, 58.5])
+    calibration = InertiaCalibration(gears=(entry,), reference_mass_kg=MASS_KG)
+    back = InertiaCalibration.from_dict(calibration.to_dict())
+    assert back.gear_inertia(1).friction_correction_N(5.0) == pytest.approx(22.5)
+    assert GearInertia(gear=2, equivalent_mass_kg=1.0, std_kg=1.0).friction_correction_N(5.0) == 0.0
+
+
+def test_the_friction_error_grows_only_beyond_the_measured_speeds():
+    # Same oracle with the friction measured by cruises up to 5 m/s: the error starts there.
+    from calib.inertia import regress_inertia_referenced
+
+    windows = _single_reference_windows(500.0, 12.0, (0.6, 1.0, 1.4, 0.6, 1.0, 1.4), measured_to_mps=5.0)
+    fit = regress_inertia_referenced(windows, 1)
+    assert fit.equivalent_mass_kg == pytest.approx(500.0, rel=0.02)
+    assert fit.friction_error_slope_N_per_mps == pytest.approx(12.0, abs=0.7)
+    assert fit.friction_error_from_mps == pytest.approx(5.0)

@@ -189,7 +189,9 @@ def build_regression(
         equivalent_mass[rows] -= mass_slope[rows] * inertia.reference_mass_kg
         if options.inertia_intercept_N is not None:
             intercept[rows] = dict(options.inertia_intercept_N).get(int(g), 0.0)
-        friction_force[rows] = friction.friction_force(int(g), speed[rows])
+        # eq. 6's friction, with the error slope calib inertia measured along the ramps
+        friction_force[rows] = friction.friction_force(int(g), speed[rows]) \
+            + inertia.gear_inertia(int(g)).friction_correction_N(speed[rows])
         entry = friction.gear_friction(int(g))
         cruise_ratio = entry.torque_ratio
         if options.engine_drag_Nm and len(cruise_ratio) == len(entry.speed_mps) and np.all(np.isfinite(cruise_ratio)):

@@ -49,6 +49,10 @@ from calib.vehicle import AIR_DENSITY, STANDARD_GRAVITY, VehicleDataSheet
 
 DEFAULT_ROTATING_MASS_FACTOR = 0.015  # [1] m_rot / m in neutral, see the module docstring
 ROTATING_MASS_FACTOR_STD = 0.005  # [1] its uncertainty (passenger cars: about 1-2.5 %)
+ONE_WAY_HEAD_WIND_STD_MPS = 16.0 / 3.6 / np.sqrt(3.0)
+"""Head-wind component of a run driven one way only [m/s], as a standard deviation: unknown within SAE
+J1263's limit on the average wind (16 km/h), taken as uniform there.  Its drag change 2 C v w adds to
+the uncertainty of a friction point without a run the other way (both ways, the wind cancels)."""
 
 
 # --------------------------------------------------------------------------- coast-down data
@@ -555,8 +559,9 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
     """Friction loss per gear and speed from cruise measurements (eq. 6 minus road load).
 
     Cruises within ``speed_tolerance_mps`` [m/s] of each other form one speed point.  In a point
-    with both directions, the per-direction means are averaged (the grade cancels); otherwise the
-    accelerometer's grade force is subtracted and its size added to the uncertainty.  The standard
+    with both directions, the per-direction means are averaged (the grade and the wind cancel); otherwise
+    the accelerometer's grade force is subtracted and its size added to the uncertainty, with the drag of
+    an unknown head wind (``ONE_WAY_HEAD_WIND_STD_MPS``).  The standard
     error combines the scatter between segments (or, for one segment, its own noise) with the road
     load's standard error at that speed and mass (including ``ROTATING_MASS_FACTOR_STD`` times the
     road load, the assumed rotating mass) and the torque gain's (``torque_gain_std`` [1]) share of
@@ -610,6 +615,11 @@ def friction_per_gear(measurements: Sequence[CruiseMeasurement], road_fit: RoadL
                     handling = "one run: accelerometer grade correction" if correction else "one run: no grade correction"
                 force = float(np.mean(values) - correction)
                 scatter = noise
+                if road_fit is not None:
+                    aero = road_fit.coefficients[2]  # C [N/(m/s)^2]: the drag grows by 2 C v w [N]
+                    grade_var += (2.0 * aero * float(np.mean([m.speed_mps for m in members]))
+                                  * ONE_WAY_HEAD_WIND_STD_MPS) ** 2
+                    handling += f", head wind +- {ONE_WAY_HEAD_WIND_STD_MPS:.1f} m/s in its std"
             speed = float(np.mean([m.speed_mps for m in members]))
             mass = float(np.mean([m.mass_kg for m in members]))
             road_var = 0.0

@@ -15,7 +15,8 @@ modelled when the calibration marks it so); drives estimated / drives; Table 2 o
 estimator per load (error of the average) and the worst single test.  ``--json`` prints
 ``{"vehicles": [{"name", "drives", "estimated", "calib_max_abs_error_pct_measured",
 "calib_max_abs_error_pct_modelled", "avg_error_pct_by_load": {"<load kg>": pct},
-"max_abs_single_error_pct"}]}``.  A vehicle whose chain fails prints why in one line; the run
+"max_abs_single_error_pct", "calib_measured_within_2std_share"}]}`` (the last: the share of measured friction
+points within two of their stated std of the truth).  A vehicle whose chain fails prints why in one line; the run
 goes on.  Targets (issue 10): every drive estimated, |error of the average| <= 1 % per load, every
 single test <= 3 %, measured calibration within 5 %, modelled within 10 %.
 """
@@ -73,10 +74,12 @@ def friction_errors(calibration: Any, truth: dict[str, Any]) -> list[dict[str, A
         entry = table.get(str(gear.gear))
         if entry is None:
             continue
-        for index, (speed, force) in enumerate(zip(gear.speed_mps, gear.force_N, strict=True)):
+        stds = gear.std_N if len(gear.std_N) == len(gear.speed_mps) else (float("nan"),) * len(gear.speed_mps)
+        for index, (speed, force, std) in enumerate(zip(gear.speed_mps, gear.force_N, stds, strict=True)):
             inside = entry["speed_mps"][0] - 1e-6 <= speed <= entry["speed_mps"][-1] + 1e-6
             expected = float(np.interp(speed, entry["speed_mps"], entry["force_N"]))
             rows.append({"gear": gear.gear, "speed_kmh": 3.6 * speed, "force_N": float(force), "truth_N": expected,
+                         "std_N": float(std), "within_2std": bool(abs(force - expected) <= 2.0 * std),
                          "error_pct": 100.0 * (force - expected) / expected, "modelled": _point_modelled(gear, index),
                          "truth_stated": inside})
     return rows
@@ -196,6 +199,7 @@ def run_chain(name: str, folder: Path, legacy: bool = False) -> dict[str, Any]:
     measured = [r["error_pct"] for r in calibration_rows if not r["modelled"] and r.get("truth_stated", True)]
     modelled = [r["error_pct"] for r in calibration_rows if r["modelled"] and r.get("truth_stated", True)]
     single = [float(v) for v in paper_tests["error_pct"]]
+    stated = [r for r in friction_rows if r["truth_stated"] and not r["modelled"]]
     return {
         "name": name,
         "drives": len(drives),
@@ -204,6 +208,8 @@ def run_chain(name: str, folder: Path, legacy: bool = False) -> dict[str, Any]:
         "calib_max_abs_error_pct_modelled": _max_abs(modelled),
         "avg_error_pct_by_load": {f"{row.extra_load_kg:g}": float(row.avg_error_pct) for row in paper.itertuples()},
         "max_abs_single_error_pct": _max_abs(single),
+        # how honest the stated uncertainty is: measured friction points within 2 of their stated std
+        "calib_measured_within_2std_share": (sum(r["within_2std"] for r in stated) / len(stated)) if stated else None,
         "_detail": {
             "friction": friction_rows, "inertia": inertia_rows,
             "failures": [{"log": f.log, "reason": f.reason} for f in failures],
@@ -250,6 +256,9 @@ def print_report(result: dict[str, Any]) -> None:
                                                    f"({row['force_N'] - row['truth_N']:+.0f} N)")
     for gear in sorted(by_gear):
         print(f"   friction gear {gear} [km/h error]: " + ", ".join(by_gear[gear]))
+    if result.get("calib_measured_within_2std_share") is not None:
+        print(f"   measured friction points within 2 stated std of the truth: "
+              f"{100 * result['calib_measured_within_2std_share']:.0f} %")
     missing = sorted(set(range(1, detail["n_gears"] + 1)) - set(by_gear))
     if missing:
         print(f"   friction: no calibration for gear(s) {missing}")
@@ -289,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         results = [_run_one(*job) for job in jobs]
     if args.json:
         keys = ("name", "drives", "estimated", "calib_max_abs_error_pct_measured", "calib_max_abs_error_pct_modelled",
-                "avg_error_pct_by_load", "max_abs_single_error_pct")
+                "avg_error_pct_by_load", "max_abs_single_error_pct", "calib_measured_within_2std_share")
         for result in results:
             if "error" in result:
                 print(f"{result['name']}: chain failed: {result['error']}", file=sys.stderr)

@@ -19,6 +19,7 @@ from formats_support import (
     write_with_python_can,
 )
 
+from logtools.errors import LogFormatError
 from logtools.readers import read_frames
 
 BLF_FILES = sorted(PYTHON_CAN_DIR.glob("*.blf"))
@@ -141,3 +142,44 @@ def test_uncompressed_containers_from_python_can(tmp_path):
     # 1 µs: python-can adds the epoch start in float64.
     assert_same_frames(ours, oracle, time_tolerance_s=1e-6)
     assert len(ours) == len(expected)
+
+
+def _containers(raw: bytes) -> list[tuple[int, int, int]]:
+    """(file offset, method, stated uncompressed size) of each top-level LOG_CONTAINER."""
+    found = []
+    pos = int.from_bytes(raw[4:8], "little")
+    while pos + 32 <= len(raw) and raw[pos : pos + 4] == b"LOBJ":
+        size, kind = struct.unpack_from("<LL", raw, pos + 8)
+        if kind == 10:
+            method, uncompressed = struct.unpack_from("<H6xL", raw, pos + 16)
+            found.append((pos, method, uncompressed))
+        pos += size + size % 4
+    return found
+
+
+def test_sized_inflate_gives_zlibs_bytes_and_falls_back(tmp_path):
+    # libdeflate's inflate into the stated size (the ``deflate`` package) must give exactly
+    # zlib's content (the oracle); a container stating a wrong size is refused, naming both sizes.
+    from logtools.readers import blf
+
+    source = tmp_path / "python_can.blf"
+    with can.BLFWriter(str(source)) as writer:
+        writer.max_container_size = 64 * 1024
+        write_with_python_can(writer, rav4_frames(limit=30_000))
+    raw = source.read_bytes()
+    containers = _containers(raw)
+    assert len(containers) > 5 and all(method == 2 for _, method, _ in containers)
+    view = memoryview(raw)
+    for offset, method, stated in containers:
+        size = int.from_bytes(raw[offset + 8 : offset + 12], "little")
+        body = view[offset + 32 : offset + size]
+        content, problem = blf._inflate((offset, method, stated, body))
+        assert problem == "" and bytes(content) == zlib.decompress(body) and len(content) == stated
+    offset = containers[2][0]
+    for wrong in (containers[2][2] - 1, containers[2][2] + 48):
+        damaged = bytearray(raw)
+        struct.pack_into("<L", damaged, offset + 24, wrong)
+        path = tmp_path / f"wrong_size_{wrong}.blf"
+        path.write_bytes(bytes(damaged))
+        with pytest.raises(LogFormatError, match=rf"byte {offset}: container holds {containers[2][2]} bytes, its header states {wrong}"):
+            read_frames(path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import sys
 from pathlib import Path
 
 import can
@@ -139,3 +140,40 @@ def test_numpy_line_matrix_equals_compiled_path_and_python_can(layout, tmp_path,
     np.testing.assert_allclose(fast.time_s, oracle.time_s, atol=1e-6)
     np.testing.assert_array_equal(fast.frame_id, oracle.frame_id)
     np.testing.assert_array_equal(fast.length, oracle.length)
+
+
+def test_batched_numpy_path_matches_python_can_across_batches(tmp_path, monkeypatch):
+    # More equal-length lines than one numpy batch (32,768), an interface first seen in a later
+    # batch, and a last batch laid out otherwise (a 5-character name, 5 fraction digits; each
+    # batch takes its layout from its first line): each batch's clock, layout and bus numbers must
+    # agree with python-can's reader (the oracle).
+    from logtools.readers import candump
+
+    monkeypatch.delitem(sys.modules, "logtools.readers._candump_kernel", raising=False)
+    batch = candump._BATCH_LINES
+    count = 2 * batch + 1_000  # the last batch is the other layout's
+    rng = np.random.default_rng(7)
+    lines = []
+    for i in range(count):
+        seconds, step = 1436509052 + i // 1000, i % 1000
+        payload = bytes(rng.integers(0, 256, 8).astype(np.uint8)).hex().upper()
+        frame_id = f"{int(rng.integers(0, 0x800)):03X}"
+        if i >= 2 * batch:
+            lines.append(f"({seconds}.{step:03d}{int(rng.integers(0, 100)):02d}) can10 {frame_id}#{payload}\n")
+        else:
+            interface = "can0" if i < batch + 100 or i % 2 else "can9"
+            lines.append(f"({seconds}.{step:03d}{int(rng.integers(0, 1000)):03d}) {interface} {frame_id}#{payload}\n")
+    assert len({len(line) for line in lines}) == 1  # one byte matrix, read in batches
+    path = tmp_path / "batched.log"
+    path.write_text("".join(lines))
+    frames = read_frames(path)
+    assert "logtools.readers._candump_kernel" not in sys.modules  # the numpy path read it
+    messages = python_can_messages(path)
+    assert len(frames) == len(messages) == count
+    names = frames.metadata["bus_names"]
+    assert names == {0: "can0", 1: "can9", 2: "can10"}
+    assert [names[int(bus)] for bus in frames.bus] == [message.channel for message in messages]
+    np.testing.assert_array_equal(frames.frame_id, [message.arbitration_id for message in messages])
+    np.testing.assert_array_equal(frames.data, [list(message.data) for message in messages])
+    absolute = frames.start_time + frames.time_s
+    np.testing.assert_allclose(absolute, [message.timestamp for message in messages], rtol=0, atol=1e-6)

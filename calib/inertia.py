@@ -32,7 +32,7 @@ import pandas as pd
 from calib.conditioning import HZ_PER_INVERSE_WINDOW, derivative, lowpass
 from calib.errors import CalibrationError
 from calib.friction import LogInput, wheel_drive_force
-from calib.physics import inertia_torque
+from calib.physics import STANDARD_GRAVITY_MPS2, inertia_torque, traction_slip
 from calib.results import FrictionCalibration, GearInertia, InertiaCalibration, SourceFile
 from calib.segments import (
     MANOEUVRE_HELP,
@@ -161,6 +161,9 @@ class InertiaWindow:
         reference_speed_mps: speed of the one before the ramp [m/s]; NaN without.
         friction_measured_to_mps: highest speed a cruise measured this gear's friction at [m/s]
             (-inf: none; beyond it the friction is modelled).
+        accelerometer_change_mps2: mean (accelerometer - dv/dt) over the window less its value at the
+            reference [m/s^2] (a grade change, or -s a_x of the traction slip s with all wheels driven).
+        traction_per_weight: mean tyre force (m a_x + road load) over m g [1].
     """
 
     segment: Segment
@@ -174,6 +177,8 @@ class InertiaWindow:
     n_references: int = 0
     reference_speed_mps: float = float("nan")
     friction_measured_to_mps: float = float("nan")
+    accelerometer_change_mps2: float = float("nan")
+    traction_per_weight: float = float("nan")
 
 
 MIN_MASS_SPREAD_KG = 200.0
@@ -285,7 +290,7 @@ def steady_stretches(frame: pd.DataFrame, sheet: VehicleDataSheet, criteria: Seg
 def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataSheet, friction: FrictionCalibration,
                    mass_kg: float, torque_lag_s: float = 0.0, grade: GradeReference | None = None,
                    criteria: SegmentCriteria | None = None, engine_inertia_kg_m2: float = 0.0,
-                   engine_drag_Nm: float = 0.0) -> InertiaWindow:
+                   engine_drag_Nm: float = 0.0, slip_stiffness_per_load: float = float("nan")) -> InertiaWindow:
     """Mean a_x and mean T_I / r_eff (eq. 7) over one constant-acceleration window.
 
     a_x is the free-axle wheel-speed derivative.  With a ``grade`` reference from the same log,
@@ -296,14 +301,24 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     ``engine_drag_Nm`` [N m]: the engine-side drag before the converter (oil pump, T_0 of the J_E
     fit), multiplied by R_TC(SR) like the torque; the friction holds it at the cruises' R_TC, so
     T_0 (R_TC - R_TC,cruise(v)) i / r is taken off the drive force (with the friction's R_TC known).
+    ``slip_stiffness_per_load`` [1]: with every wheel driven, the wheel speeds are divided by 1 + s
+    (``calib.physics.traction_slip``) before dv/dt; NaN: taken as they are.
     """
     criteria = criteria or SegmentCriteria()
     time = np.asarray(frame.index, dtype=float)
     dt = sample_interval(frame)
     inside = (time >= segment.start_s) & (time <= segment.end_s)
-    speed, acceleration = smooth_derivative(wheel_speed(frame, "free", sheet), dt, criteria.derivative_window_s)
     drive = wheel_drive_force(frame, sheet, segment.gear, torque_lag_s, friction.engine_torque_gain,
                               engine_inertia_kg_m2, criteria.derivative_window_s)
+    ground = wheel_speed(frame, "free", sheet)
+    speed, acceleration = smooth_derivative(ground, dt, criteria.derivative_window_s)
+    # what the tyres transmit: the force accelerating the body plus its road load (the powertrain's
+    # own inertia and friction are taken before the wheels' contact)
+    tyre_force = mass_kg * acceleration + friction.road_load.force(np.nan_to_num(speed), mass_kg)
+    if sheet.driven_axle not in ("front", "rear") and np.isfinite(slip_stiffness_per_load):
+        # every wheel driven: take the traction slip out of the wheel speeds
+        ground = ground / (1.0 + traction_slip(tyre_force, mass_kg, slip_stiffness_per_load))
+        speed, acceleration = smooth_derivative(ground, dt, criteria.derivative_window_s)
     if engine_drag_Nm:
         entry = friction.gear_friction(segment.gear)
         if len(entry.torque_ratio) == len(entry.speed_mps) and np.all(np.isfinite(entry.torque_ratio)):
@@ -319,6 +334,7 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
         raise CalibrationError(f"{segment.source}: window {segment.start_s:.1f} s has no valid samples")
     force = float(np.mean(torque[ok])) / sheet.tire_effective_radius_m
     samples: tuple[np.ndarray, ...] = ()
+    change = float("nan")
     if grade is not None:
         step = max(1, round(SAMPLE_INTERVAL_S / dt))
         picked = np.flatnonzero(ok)[::step]
@@ -337,7 +353,9 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
     window = InertiaWindow(segment, mass_kg, float(np.mean(acceleration[ok])), force, float(np.mean(speed[ok])),
                            n_references=0 if grade is None else len(grade.speed_mps),
                            reference_speed_mps=float("nan") if grade is None else grade.speed_mps[0],
-                           friction_measured_to_mps=measured_top_speed(friction, segment.gear))
+                           friction_measured_to_mps=measured_top_speed(friction, segment.gear),
+                           accelerometer_change_mps2=change,
+                           traction_per_weight=float(np.nanmean(tyre_force[ok])) / (mass_kg * STANDARD_GRAVITY_MPS2))
     if samples:
         from dataclasses import replace
 
@@ -354,6 +372,40 @@ def measured_top_speed(friction: FrictionCalibration, gear: int) -> float:
         return float("-inf")
     speeds = [v for i, v in enumerate(entry.speed_mps) if not entry.is_modelled(i)]
     return float(max(speeds)) if speeds else float("-inf")
+
+
+SLIP_STIFFNESS_RANGE = (3.0, 60.0)
+"""Slip stiffness per load C [1] a fit may return: passenger-car tyres have about 10-30."""
+
+
+def estimate_slip_stiffness(windows: Sequence[InertiaWindow], min_windows: int = 4) -> tuple[float, str]:
+    """Tyre slip stiffness per load C [1] of an all-wheel-drive car, from its ramps, and a note.
+
+    With every wheel driven, dv/dt of the wheel speeds is a (1 + s), s = F_x / (C m g)
+    (``calib.physics.traction_slip``), while the accelerometer measures a (plus the grade): over a
+    ramp, mean(accelerometer - dv/dt) changes from its steady reference by -a s.  So the windows'
+    changes against a (F_x / m g) give 1/C by least squares through the origin (a grade change
+    along a ramp is noise to it).  NaN (slip not taken out) with fewer than ``min_windows`` windows
+    with an accelerometer, or a C outside ``SLIP_STIFFNESS_RANGE``.
+    """
+    usable = [w for w in windows if np.isfinite(w.accelerometer_change_mps2) and np.isfinite(w.traction_per_weight)]
+    if len(usable) < min_windows:
+        return float("nan"), ("all wheels driven: traction slip NOT taken out of the wheel speeds (fewer than "
+                              f"{min_windows} ramps with an accelerometer and a steady start); m_eq may be low by "
+                              "about 1 % of m")
+    x = np.array([w.acceleration_mps2 * w.traction_per_weight for w in usable])
+    y = -np.array([w.accelerometer_change_mps2 for w in usable])
+    inverse = float(x @ y / (x @ x))
+    low, high = SLIP_STIFFNESS_RANGE
+    if not (1.0 / high <= inverse <= 1.0 / low):
+        return float("nan"), (f"all wheels driven: the ramps' slip fit gives C = {1.0 / inverse if inverse else float('inf'):.1f}, "
+                              f"outside {low:g}-{high:g}: traction slip NOT taken out of the wheel speeds")
+    residual = y - inverse * x
+    std = float(np.sqrt(residual @ residual / max(len(x) - 1, 1) / (x @ x)))
+    stiffness = 1.0 / inverse
+    return stiffness, (f"all wheels driven: traction slip taken out of the wheel speeds, tyre slip stiffness "
+                       f"{stiffness:.1f} +- {stiffness**2 * std:.1f} per unit load from {len(usable)} ramps "
+                       "(accelerometer against the wheels' dv/dt)")
 
 
 # --------------------------------------------------------------------------- regression
@@ -715,6 +767,14 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
             found_windows.append((log, segment, reference))
     windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s, reference, criteria)
                for log, segment, reference in found_windows]
+    slip_stiffness = float("nan")
+    if sheet.driven_axle not in ("front", "rear") and windows:
+        slip_stiffness, slip_note = estimate_slip_stiffness(windows)
+        notes.append(slip_note)
+        if np.isfinite(slip_stiffness):
+            windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg, lag.lag_s, reference,
+                                      criteria, slip_stiffness_per_load=slip_stiffness)
+                       for log, segment, reference in found_windows]
     notes += friction_range_warnings(windows, friction)
     wanted = sorted(set(gears) if gears is not None else {w.segment.gear for w in windows})
     if not windows:
@@ -743,7 +803,8 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                      f"speed {engine_fit.engine_torque_lag_s * 1000:+.0f} ms")
         engine_windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg,
                                          engine_fit.engine_torque_lag_s, reference, criteria,
-                                         engine_fit.engine_inertia_kg_m2, float(np.mean(engine_fit.offsets_Nm)))
+                                         engine_fit.engine_inertia_kg_m2, float(np.mean(engine_fit.offsets_Nm)),
+                                         slip_stiffness)
                           for log, segment, reference in found_windows]
         engine_regressions = {r.gear: r for r in _regressions(engine_windows, wanted, anchored, min_windows, notes,
                                                                " (engine-out)", reference_mass)}
@@ -780,7 +841,8 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         engine_inertia_kg_m2=engine_fit.engine_inertia_kg_m2 if engine_fit else nan,
         engine_inertia_std_kg_m2=engine_fit.std_kg_m2 if engine_fit else nan,
         engine_torque_lag_s=engine_fit.engine_torque_lag_s if engine_fit else 0.0,
-        engine_drag_Nm=float(np.mean(engine_fit.offsets_Nm)) if engine_fit else 0.0)
+        engine_drag_Nm=float(np.mean(engine_fit.offsets_Nm)) if engine_fit else 0.0,
+        tire_slip_stiffness_per_load=slip_stiffness)
     return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes),
                          engine_fit, tuple(engine_regressions.values()))
 

@@ -114,3 +114,23 @@ def inertia_torque(drive_force_N: np.ndarray, total_resistance_N: np.ndarray, ma
     """
     r = tire_effective_radius_m
     return (np.asarray(drive_force_N) * r - r * np.asarray(total_resistance_N)) - mass_kg * mass_acceleration_mps2 * r
+
+
+STANDARD_GRAVITY_MPS2 = 9.80665
+
+
+def traction_slip(traction_force_N: np.ndarray | float, mass_kg: float,
+                  slip_stiffness_per_load: float) -> np.ndarray:
+    """Longitudinal slip of driven wheels, ``s = F_x / (C F_z)`` [1], in the linear range of the tyre's
+    longitudinal characteristic (F_x = C_x s, the slip stiffness C_x proportional to the load:
+    C_x = C F_z; Pacejka, *Tire and Vehicle Dynamics*, ch. 1).  With every wheel driven the wheels'
+    circumferential speed is ``v (1 + s)``: no axle rolls free to give the speed over ground.
+
+    Args:
+        traction_force_N: F_x, the drive force at the wheels [N]. mass_kg: vehicle mass [kg]
+            (F_z = m g over all wheels). slip_stiffness_per_load: C [1] (0 or NaN: no slip).
+    """
+    force = np.asarray(traction_force_N, dtype=float)
+    if not (np.isfinite(slip_stiffness_per_load) and slip_stiffness_per_load > 0):
+        return np.zeros_like(force)
+    return np.clip(np.nan_to_num(force) / (slip_stiffness_per_load * mass_kg * STANDARD_GRAVITY_MPS2), -0.2, 0.2)

@@ -292,6 +292,9 @@ class InertiaCalibration:
             the torque lag to use with eq. 1 explicit (T_Eout, equivalent_mass_engine_out_kg).
         engine_drag_Nm: T_0 of the J_E fit [N m]: the engine-side drag before the converter (the
             transmission's oil pump), which the converter multiplies by R_TC like the engine torque.
+        tire_slip_stiffness_per_load: C of the tyres' traction slip s = F_x / (C F_z) [1], fitted on an
+            all-wheel-drive car's ramps (``calib.inertia.estimate_slip_stiffness``) and taken out of its
+            wheel speeds in calibration and replay alike; NaN: not fitted (a free axle gives the speed).
     """
 
     gears: tuple[GearInertia, ...]
@@ -302,6 +305,7 @@ class InertiaCalibration:
     engine_inertia_std_kg_m2: float = float("nan")
     engine_torque_lag_s: float = 0.0
     engine_drag_Nm: float = 0.0
+    tire_slip_stiffness_per_load: float = float("nan")
 
     def gear_inertia(self, gear: int) -> GearInertia:
         for entry in self.gears:
@@ -332,6 +336,8 @@ class InertiaCalibration:
             "engine_inertia_std_kg_m2": self.engine_inertia_std_kg_m2,
             "engine_torque_lag_s": self.engine_torque_lag_s,
             "engine_drag_Nm": self.engine_drag_Nm,
+            **({"tire_slip_stiffness_per_load": self.tire_slip_stiffness_per_load}
+               if np.isfinite(self.tire_slip_stiffness_per_load) else {}),
             "gear": [_dataclass_dict(entry) for entry in self.gears],
             "source": [_dataclass_dict(source) for source in self.sources],
         }
@@ -350,6 +356,7 @@ class InertiaCalibration:
                 engine_inertia_std_kg_m2=float(data.get("engine_inertia_std_kg_m2", float("nan"))),
                 engine_torque_lag_s=float(data.get("engine_torque_lag_s", 0.0)),
                 engine_drag_Nm=float(data.get("engine_drag_Nm", 0.0)),
+                tire_slip_stiffness_per_load=float(data.get("tire_slip_stiffness_per_load", float("nan"))),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ConfigError(f"{source}: not an inertia calibration ({exc})") from None

@@ -179,3 +179,45 @@ def test_the_friction_error_grows_only_beyond_the_measured_speeds():
     assert fit.equivalent_mass_kg == pytest.approx(500.0, rel=0.02)
     assert fit.friction_error_slope_N_per_mps == pytest.approx(12.0, abs=0.7)
     assert fit.friction_error_from_mps == pytest.approx(5.0)
+
+
+def test_traction_slip_is_force_over_stiffness_times_load():
+    # s = F_x / (C m g): 1500 kg, C = 15, F_x = 2206.5 N -> s = 0.01 exactly
+    from calib.physics import STANDARD_GRAVITY_MPS2, traction_slip
+
+    force = 0.01 * 15.0 * 1500.0 * STANDARD_GRAVITY_MPS2
+    assert traction_slip(np.array([force, 0.0]), 1500.0, 15.0) == pytest.approx([0.01, 0.0])
+    assert traction_slip(force, 1500.0, float("nan")) == 0.0  # not fitted: no slip taken out
+
+
+def test_slip_stiffness_from_the_accelerometer_against_the_wheels():
+    # All wheels driven: over a ramp, accelerometer - dv/dt of the wheels changes by -a s with
+    # s = (F_x / m g) / C.  Windows built from that law with C = 13 and accelerometer noise give C back.
+    from calib.inertia import InertiaWindow, estimate_slip_stiffness
+
+    rng = np.random.default_rng(1)
+    windows = []
+    for index, acceleration in enumerate((0.35, 0.55, 0.75, 0.6, 1.0, 1.4, 0.5, 0.8, 1.1)):
+        traction_per_weight = acceleration / 9.80665 + 0.02
+        change = -acceleration * traction_per_weight / 13.0 + rng.normal(0.0, 0.0005)
+        segment = Segment(kind="constant_accel", source=f"ramp{index}", start_s=0.0, end_s=5.0, gear=1)
+        windows.append(InertiaWindow(segment, MASS_KG, acceleration, 0.0, 10.0, accelerometer_change_mps2=change,
+                                     traction_per_weight=traction_per_weight))
+    stiffness, note = estimate_slip_stiffness(windows)
+    assert stiffness == pytest.approx(13.0, rel=0.1)
+    assert "slip taken out" in note
+    assert np.isnan(estimate_slip_stiffness(windows[:3])[0])  # too few ramps: said, not guessed
+    flat = [InertiaWindow(w.segment, MASS_KG, w.acceleration_mps2, 0.0, 10.0, accelerometer_change_mps2=0.0,
+                          traction_per_weight=w.traction_per_weight) for w in windows]
+    assert np.isnan(estimate_slip_stiffness(flat)[0])  # no slip seen: C outside the tyre range
+
+
+def test_slip_stiffness_round_trips_through_the_inertia_file():
+    from calib.results import GearInertia, InertiaCalibration
+
+    gears = (GearInertia(gear=1, equivalent_mass_kg=500.0, std_kg=5.0),)
+    with_slip = InertiaCalibration(gears=gears, reference_mass_kg=MASS_KG, tire_slip_stiffness_per_load=12.4)
+    assert InertiaCalibration.from_dict(with_slip.to_dict()).tire_slip_stiffness_per_load == pytest.approx(12.4)
+    without = InertiaCalibration(gears=gears, reference_mass_kg=MASS_KG)
+    assert "tire_slip_stiffness_per_load" not in without.to_dict()
+    assert np.isnan(InertiaCalibration.from_dict(without.to_dict()).tire_slip_stiffness_per_load)

@@ -30,6 +30,7 @@ from calib.physics import (
     engine_out_torque,
     overall_ratio,
     rotating_inertia_force,
+    traction_slip,
     wheel_drive_force,
 )
 from calib.results import FrictionCalibration, InertiaCalibration
@@ -199,6 +200,14 @@ def build_regression(
 
     speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
     wheel_acceleration = derivative(speed_filtered, time_s)
+    if sheet.driven_axle not in ("front", "rear") and np.isfinite(inertia.tire_slip_stiffness_per_load):
+        # every wheel driven: their speed is v (1 + s); the slip s = (m a + F_RL) / (C m g) hardly
+        # depends on m (a / (C g) plus the road load's share), so the nominal mass stands for it
+        tyre_force = sheet.nominal_mass_kg * wheel_acceleration \
+            + friction.road_load.force(np.nan_to_num(speed_filtered), sheet.nominal_mass_kg)
+        slip = traction_slip(tyre_force, sheet.nominal_mass_kg, inertia.tire_slip_stiffness_per_load)
+        speed_filtered = lowpass(speed / (1.0 + slip), sample_rate_hz, cutoff)
+        wheel_acceleration = derivative(speed_filtered, time_s)
     # the calibrated sensor offset (calib friction: cruise run pairs) is taken out of the accelerometer
     offset = friction.accelerometer_offset_mps2
     accelerometer = lowpass(df["longitudinal_acceleration"].to_numpy(dtype=float) - offset, sample_rate_hz, cutoff)

@@ -66,6 +66,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--friction-coefficient", type=float, default=0.9, help="road friction mu (default 0.9)")
     parser.add_argument("--lac-threshold", type=float, default=100.0, help="LAC switching threshold [kg]")
     parser.add_argument("--matrix", action="store_true", help="run the case matrix and write one report page")
+    parser.add_argument("--driver", choices=("fixed", "adapted"), default="fixed",
+                        help="closed-loop driver of the matrix: 'fixed' (tuned once on the unloaded car without ESP, "
+                             "the default) or 'adapted' (its steer gain and preview shifted to the car it drives, as a "
+                             "test driver learns the loaded car; docs/esp.md)")
     parser.add_argument("--no-limits", action="store_true", help="matrix without the pass-band speed sweeps")
     parser.add_argument("--robustness", action="store_true",
                         help="matrix: also the open-loop DLC over timings x mu 0.9/0.5/0.3 (robustness.json)")
@@ -204,7 +208,8 @@ def _esp_into(args: argparse.Namespace, sheet, estimates, output: Path, shown: P
             study = run_esp_study(sheet, table, truth=truth, loads_kg=loads, mass_estimates_kg=guesses,
                                   speed_kmh=args.speed_kmh, road_friction=args.friction_coefficient,
                                   load_behind_rear_axle_m=args.load_position, with_bands=not args.no_limits,
-                                  lac_threshold_kg=args.lac_threshold, workers=max(1, args.workers))
+                                  lac_threshold_kg=args.lac_threshold, workers=max(1, args.workers),
+                                  driver=args.driver)
         _write_study(output, table, study, args)
         online_rows = None
         if args.robustness:
@@ -226,7 +231,8 @@ def _esp_into(args: argparse.Namespace, sheet, estimates, output: Path, shown: P
             from pipelines.esp.study import sensitivity_table
 
             with stage("esp: sensitivity (tire, brake and load-position variants)"):
-                rows = sensitivity_table(sheet, table, truth, extra_load_kg=loads[-1], workers=max(1, args.workers))
+                rows = sensitivity_table(sheet, table, truth, extra_load_kg=loads[-1], workers=max(1, args.workers),
+                                         driver=args.driver)
             atomic_write_text(output / "sensitivity.json", json.dumps(rows, indent=2))
         if args.json:
             print(json.dumps(study.to_dict(), indent=2))

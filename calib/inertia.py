@@ -826,6 +826,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         out = engine_regressions.get(r.gear)
         slope = TORQUE_LOSS_MASS_FACTOR_PRIOR if one_mass else r.mass_slope
         slope_out = TORQUE_LOSS_MASS_FACTOR_PRIOR if one_mass else (out.mass_slope if out else 0.0)
+        sloped = bool(r.friction_error_slope_N_per_mps)  # else the range is NaN: not measured
         entries.append(GearInertia(gear=r.gear, equivalent_mass_kg=r.equivalent_mass_kg, std_kg=r.std_kg,
                                    r_squared=r.r_squared, n_windows=r.n_windows, duration_s=r.duration_s,
                                    equivalent_mass_engine_out_kg=out.equivalent_mass_kg if out else nan,
@@ -833,8 +834,8 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                                    r_squared_engine_out=out.r_squared if out else nan,
                                    equivalent_mass_per_kg=slope, equivalent_mass_engine_out_per_kg=slope_out,
                                    friction_slope_N_per_mps=r.friction_error_slope_N_per_mps,
-                                   friction_slope_from_mps=r.friction_error_from_mps,
-                                   friction_slope_to_mps=r.friction_error_to_mps))
+                                   friction_slope_from_mps=r.friction_error_from_mps if sloped else 0.0,
+                                   friction_slope_to_mps=r.friction_error_to_mps if sloped else 0.0))
     entries = model_missing_gears(entries, sheet, MODELLED_GEARS, notes)
     calibration = InertiaCalibration(
         gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),
@@ -842,7 +843,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         engine_inertia_std_kg_m2=engine_fit.std_kg_m2 if engine_fit else nan,
         engine_torque_lag_s=engine_fit.engine_torque_lag_s if engine_fit else 0.0,
         engine_drag_Nm=float(np.mean(engine_fit.offsets_Nm)) if engine_fit else 0.0,
-        tire_slip_stiffness_per_load=slip_stiffness)
+        tire_slip_stiffness_per_load=slip_stiffness if np.isfinite(slip_stiffness) else 0.0)
     return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes),
                          engine_fit, tuple(engine_regressions.values()))
 

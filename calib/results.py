@@ -245,7 +245,8 @@ class GearInertia:
             when the ramps have a steady stretch only before them (``calib.inertia.regress_inertia_speed_term``):
             the friction in this gear is ``friction.friction_force(v) + friction_correction_N(v)``.
         friction_slope_from_mps, friction_slope_to_mps: the speeds it was measured between [m/s]
-            (the ramps' steady start and their top speed); NaN when not measured.
+            (the hinge: the ramps' steady start or the last cruise speed, and their top speed); 0 when not
+            measured.
     """
 
     gear: int
@@ -262,15 +263,15 @@ class GearInertia:
     equivalent_mass_engine_out_per_kg: float = 0.0
     modelled: bool = False
     friction_slope_N_per_mps: float = 0.0
-    friction_slope_from_mps: float = float("nan")
-    friction_slope_to_mps: float = float("nan")
+    friction_slope_from_mps: float = 0.0
+    friction_slope_to_mps: float = 0.0
 
     def friction_correction_N(self, speed_mps: np.ndarray | float) -> np.ndarray:
         """Friction error measured along the ramps at ``speed_mps`` [N]: the slope times the speed above
         the ramps' steady start, held beyond their top speed; 0 where not measured."""
         speed = np.asarray(speed_mps, dtype=float)
         low, high = self.friction_slope_from_mps, self.friction_slope_to_mps
-        if not (self.friction_slope_N_per_mps and np.isfinite(low) and np.isfinite(high)):
+        if not (self.friction_slope_N_per_mps and np.isfinite(low) and np.isfinite(high) and high > low):
             return np.zeros_like(speed)
         return self.friction_slope_N_per_mps * (np.clip(speed, low, high) - low)
 
@@ -294,7 +295,7 @@ class InertiaCalibration:
             transmission's oil pump), which the converter multiplies by R_TC like the engine torque.
         tire_slip_stiffness_per_load: C of the tyres' traction slip s = F_x / (C F_z) [1], fitted on an
             all-wheel-drive car's ramps (``calib.inertia.estimate_slip_stiffness``) and taken out of its
-            wheel speeds in calibration and replay alike; NaN: not fitted (a free axle gives the speed).
+            wheel speeds in calibration and replay alike; 0: not fitted (a free axle gives the speed).
     """
 
     gears: tuple[GearInertia, ...]
@@ -305,7 +306,7 @@ class InertiaCalibration:
     engine_inertia_std_kg_m2: float = float("nan")
     engine_torque_lag_s: float = 0.0
     engine_drag_Nm: float = 0.0
-    tire_slip_stiffness_per_load: float = float("nan")
+    tire_slip_stiffness_per_load: float = 0.0
 
     def gear_inertia(self, gear: int) -> GearInertia:
         for entry in self.gears:
@@ -337,7 +338,7 @@ class InertiaCalibration:
             "engine_torque_lag_s": self.engine_torque_lag_s,
             "engine_drag_Nm": self.engine_drag_Nm,
             **({"tire_slip_stiffness_per_load": self.tire_slip_stiffness_per_load}
-               if np.isfinite(self.tire_slip_stiffness_per_load) else {}),
+               if self.tire_slip_stiffness_per_load > 0 else {}),
             "gear": [_dataclass_dict(entry) for entry in self.gears],
             "source": [_dataclass_dict(source) for source in self.sources],
         }
@@ -356,7 +357,7 @@ class InertiaCalibration:
                 engine_inertia_std_kg_m2=float(data.get("engine_inertia_std_kg_m2", float("nan"))),
                 engine_torque_lag_s=float(data.get("engine_torque_lag_s", 0.0)),
                 engine_drag_Nm=float(data.get("engine_drag_Nm", 0.0)),
-                tire_slip_stiffness_per_load=float(data.get("tire_slip_stiffness_per_load", float("nan"))),
+                tire_slip_stiffness_per_load=float(data.get("tire_slip_stiffness_per_load", 0.0)),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ConfigError(f"{source}: not an inertia calibration ({exc})") from None

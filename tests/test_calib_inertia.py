@@ -220,4 +220,4 @@ def test_slip_stiffness_round_trips_through_the_inertia_file():
     assert InertiaCalibration.from_dict(with_slip.to_dict()).tire_slip_stiffness_per_load == pytest.approx(12.4)
     without = InertiaCalibration(gears=gears, reference_mass_kg=MASS_KG)
     assert "tire_slip_stiffness_per_load" not in without.to_dict()
-    assert np.isnan(InertiaCalibration.from_dict(without.to_dict()).tire_slip_stiffness_per_load)
+    assert InertiaCalibration.from_dict(without.to_dict()) == without  # 0: not fitted, no slip taken out

@@ -200,7 +200,7 @@ def build_regression(
 
     speed_filtered = lowpass(speed, sample_rate_hz, cutoff)
     wheel_acceleration = derivative(speed_filtered, time_s)
-    if sheet.driven_axle not in ("front", "rear") and np.isfinite(inertia.tire_slip_stiffness_per_load):
+    if sheet.driven_axle not in ("front", "rear") and inertia.tire_slip_stiffness_per_load > 0:
         # every wheel driven: their speed is v (1 + s); the slip s = (m a + F_RL) / (C m g) hardly
         # depends on m (a / (C g) plus the road load's share), so the nominal mass stands for it
         tyre_force = sheet.nominal_mass_kg * wheel_acceleration \

@@ -337,26 +337,13 @@ def _walk_batch(path: Path, pieces: list[bytes | bytearray], last: bool) -> tupl
     if regular is not None:
         arrays, walked = regular
     else:
-        from logtools.readers._blf_kernel import walk_containers
-
-        capacity = total // 48 + 1
-        for width in (8, 64):
-            arrays = (
-                np.empty(capacity, np.float64), np.empty(capacity, np.int16), np.empty(capacity, np.uint32),
-                np.empty(capacity, np.bool_), np.empty(capacity, np.bool_), np.empty(capacity, np.uint8),
-                np.zeros((capacity, width), np.uint8), np.empty(capacity, np.bool_), np.empty(capacity, np.bool_),
-                np.empty(capacity, np.bool_), np.empty(total // 36 + 1, np.float64), np.empty(total // 36 + 1, np.int16),
-            )  # fmt: skip
-            walked = walk_containers(pieces, arrays)
-            if walked[-2] != 4:
-                break
+        arrays, walked = blf.walk_compiled(pieces, total)
         filled, _objects, _remote, _errors, _other, status, where = walked
         if status == 2 and not last and where is not None and where[0] == len(pieces) - 1:
             carry = b"".join(pieces)[-(len(pieces[-1]) - where[1]) :]  # an object continued in the next batch
         elif status:
-            what = {1: "expected an object signature 'LOBJ'", 2: "object cut off by the end of the data",
-                    3: "object smaller than its CAN record"}[status]  # fmt: skip
-            raise LogFormatError(f"{path}: {what} in a container's content; {filled} frames read before it")
+            raise LogFormatError(f"{path}: {blf.WALK_PROBLEMS[status]} in a container's content; {filled} frames "
+                                 "read before it")
     filled, objects, remote, error_frames, other, _status, _where = walked
     sl = slice(0, filled)
     time_s, bus, frame_id, is_ext, is_fd, length, data, is_tx, brs, esi, error_time, error_bus = arrays

@@ -204,6 +204,37 @@ def _regular_records(buffer, m: int, out: tuple[np.ndarray, ...], row: int) -> b
     return True
 
 
+WALK_PROBLEMS = {
+    1: "expected an object signature 'LOBJ'",
+    2: "object cut off by the end of the data",
+    3: "object smaller than its CAN record",
+}
+"""What the compiled walk's status codes 1-3 mean (status 4: a CAN FD object met with 8-byte rows)."""
+
+
+def walk_compiled(pieces: list[bytes | bytearray], total: int) -> tuple[tuple[np.ndarray, ...], tuple]:
+    """The compiled walk (``_blf_kernel.walk_containers``) over containers' contents of ``total`` bytes.
+
+    A CAN object has at least 48 bytes: an upper bound on the frame count without a counting pass
+    (untouched capacity costs address space only); an error object at least 36 (CAN_ERROR).  CAN FD
+    objects restart the walk with 64-byte rows.  Returns the arrays and the walk's counts and status.
+    """
+    from logtools.readers._blf_kernel import walk_containers
+
+    capacity = total // 48 + 1
+    for width in (8, 64):
+        arrays = (
+            np.empty(capacity, np.float64), np.empty(capacity, np.int16), np.empty(capacity, np.uint32),
+            np.empty(capacity, np.bool_), np.empty(capacity, np.bool_), np.empty(capacity, np.uint8),
+            np.zeros((capacity, width), np.uint8), np.empty(capacity, np.bool_), np.empty(capacity, np.bool_),
+            np.empty(capacity, np.bool_), np.empty(total // 36 + 1, np.float64), np.empty(total // 36 + 1, np.int16),
+        )  # fmt: skip
+        walked = walk_containers(pieces, arrays)
+        if walked[-2] != 4:
+            break
+    return arrays, walked
+
+
 def _walk_regular(pieces, total: int):
     """(arrays, walk result) as ``walk_containers`` gives them, in numpy, for a regular stream; else None.
 
@@ -328,34 +359,13 @@ def read_blf(
             container_offsets.append(offset)
         del contents
         n_pieces, total = len(pieces), sum(len(piece) for piece in pieces)
-        # A CAN object has at least 48 bytes: an upper bound on the frame count without a counting pass
-        # (untouched capacity costs address space only).  CAN FD objects restart the walk with 64-byte rows.
-        capacity = total // 48 + 1
-        from logtools.readers._blf_kernel import walk_containers
-
-        for width in (8, 64):
-            # An error object has at least 36 bytes (CAN_ERROR): its own capacity bound.
-            arrays = (
-                np.empty(capacity, np.float64), np.empty(capacity, np.int16), np.empty(capacity, np.uint32),
-                np.empty(capacity, np.bool_), np.empty(capacity, np.bool_), np.empty(capacity, np.uint8),
-                np.zeros((capacity, width), np.uint8), np.empty(capacity, np.bool_), np.empty(capacity, np.bool_),
-                np.empty(capacity, np.bool_), np.empty(total // 36 + 1, np.float64),
-                np.empty(total // 36 + 1, np.int16),
-            )  # fmt: skip
-            walked = walk_containers(pieces, arrays)
-            if walked[-2] != 4:
-                break
+        arrays, walked = walk_compiled(pieces, total)
     del view
     time_s, bus, frame_id, is_ext, is_fd, length, data, is_tx, brs, esi, error_time, error_bus = arrays
     filled, objects, remote, error_frames, other, status, where = walked
     if status and damage is None:
         index, offset = where
-        what = {
-            1: "expected an object signature 'LOBJ'",
-            2: "object cut off by the end of the data",
-            3: "object smaller than its CAN record",
-        }[status]
-        damage = (container_offsets[index], f"{what} at byte {offset} of the container's content")
+        damage = (container_offsets[index], f"{WALK_PROBLEMS[status]} at byte {offset} of the container's content")
     if damage is None and objects < stated_objects:
         damage = (pos, f"the header states {stated_objects} objects, the file holds {objects}")
     if damage is None and size < stated_file_size:

@@ -367,11 +367,10 @@ def measure_window(frame: pd.DataFrame, segment: Segment, sheet: VehicleDataShee
 def measured_top_speed(friction: FrictionCalibration, gear: int) -> float:
     """Highest speed at which a cruise measured the friction in ``gear`` [m/s]; -inf when none did."""
     try:
-        entry = friction.gear_friction(gear)
+        measured = friction.gear_friction(gear).measured_speed_range_mps
     except KeyError:
         return float("-inf")
-    speeds = [v for i, v in enumerate(entry.speed_mps) if not entry.is_modelled(i)]
-    return float(max(speeds)) if speeds else float("-inf")
+    return float("-inf") if measured is None else float(measured[1])
 
 
 SLIP_STIFFNESS_RANGE = (3.0, 60.0)

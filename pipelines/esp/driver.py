@@ -25,12 +25,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from pipelines.esp.controller import bicycle_yaw_lag_s
-from pipelines.esp.manoeuvres import DEFAULT_DRIVER
+from pipelines.esp.manoeuvres import (
+    D_FEED_FORWARD_T0,
+    D_FEED_FORWARD_T1,
+    D_UNDERSTEER_GRADIENT,
+    DEFAULT_DRIVER,
+)
 from pipelines.esp.plant import PlantParameters
 
 DRIVERS = ("fixed", "adapted")
-# driver array slots (:func:`pipelines.esp.simulation.preview_driver_steer`)
-D_UNDERSTEER_GRADIENT, D_FEED_FORWARD_T0, D_FEED_FORWARD_T1 = 4, 7, 8
 STEADY_STATE_SPEEDS_MPS = (10.0, 15.0, 20.0, 25.0, 30.0)  # the gain table's v_ch runs
 
 

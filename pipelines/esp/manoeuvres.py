@@ -396,3 +396,6 @@ def run(plant: PlantParameters, controller: np.ndarray, manoeuvre: Manoeuvre,
 # the lateral error is taken at the preview point along the current heading, so it already holds
 # the heading error (e_y(d) = e_y + d e_psi).
 DEFAULT_DRIVER = np.array([0.8, 0.1, math.radians(800.0), 5.0, 0.0038, 0.1, 0.0, 0.0, 0.0125])
+# the slots of the car-specific feed-forward (understeer gradient, T_0, T_1), which a driver adapted
+# to another car changes (:mod:`pipelines.esp.driver`)
+D_UNDERSTEER_GRADIENT, D_FEED_FORWARD_T0, D_FEED_FORWARD_T1 = 4, 7, 8

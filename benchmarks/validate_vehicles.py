@@ -173,7 +173,10 @@ def run_chain(name: str, folder: Path, legacy: bool = False) -> dict[str, Any]:
                     if r["manoeuvre"] in INERTIA_MANOEUVRES]
     truth = json.loads((folder / rows[0]["truth"]).read_text())
     friction = calibrate_friction(friction_logs, sheet, transient_logs=inertia_logs)  # as calib friction MANIFEST does
-    inertia = calibrate_inertia(inertia_logs, sheet, friction.calibration)
+    lag_logs = [LogInput(read(r), r["log"], float(r["true_mass_kg"])) for r in rows
+                if r["manoeuvre"] not in INERTIA_MANOEUVRES]
+    inertia = calibrate_inertia(inertia_logs, sheet, friction.calibration,  # as calib inertia MANIFEST does
+                                lag_logs=lag_logs)
     calibrated_s = time.perf_counter() - started
 
     drives = [r for r in rows if r["manoeuvre"] in DRIVE_MANOEUVRES]

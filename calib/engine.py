@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from calib.conditioning import OPEN, derivative, lockup_state, lowpass, time_shift
+from calib.conditioning import LOCKED, OPEN, derivative, lockup_state, lowpass, time_shift
 from calib.errors import CalibrationError
 from calib.physics import converter_speed_ratio, pump_torque
 from calib.vehicle import VehicleDataSheet
@@ -58,20 +58,22 @@ class EngineInertiaSamples:
 def engine_inertia_samples(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_gain: float = 1.0,
                            torque_lag_s: float = 0.0, source: str = "log", cutoff_hz: float = FILTER_CUTOFF_HZ,
                            min_torque_Nm: float = 20.0, speed_ratio_range: tuple[float, float] = SPEED_RATIO_RANGE,
-                           ) -> EngineInertiaSamples:
+                           turbine_lag_s: float = 0.0) -> EngineInertiaSamples:
     """Samples of the converter relation (module docstring) of one log.
 
     Kept: converter open (``calib.conditioning.lockup_state``), SR = omega_T / omega_E inside ``speed_ratio_range``
     (below coupling, where K(SR) is defined and not too steep), a forward gear, no shift under way,
     torque above ``min_torque_Nm`` [N*m] (the engine drives).  ``torque_lag_s`` [s]: the torque
-    signal is read that much later (positive: it arrives after the engine speed).
+    signal is read that much later (positive: it arrives after the engine speed); ``turbine_lag_s``
+    [s]: the same for the turbine speed (:func:`estimate_turbine_lag`).
     """
     time = np.asarray(frame.index, dtype=float)
     if time.size < 16:
         return EngineInertiaSamples(source, np.array([]), np.array([]))
     rate = 1.0 / float(np.median(np.diff(time)))
     engine_speed = lowpass(frame["engine_speed"].to_numpy(dtype=float), rate, cutoff_hz)
-    turbine_speed = lowpass(frame["turbine_speed"].to_numpy(dtype=float), rate, cutoff_hz)
+    turbine_speed = lowpass(time_shift(frame["turbine_speed"].to_numpy(dtype=float), rate, turbine_lag_s), rate,
+                            cutoff_hz)
     speed_ratio = converter_speed_ratio(turbine_speed, engine_speed)
     torque = lowpass(time_shift(frame["engine_torque"].to_numpy(dtype=float), rate, torque_lag_s), rate, cutoff_hz)
     torque = torque / torque_gain
@@ -115,6 +117,7 @@ class EngineInertiaEstimate:
         offsets_Nm: T_0 per log [N m] (oil pump, accessories). n_samples: samples used.
         sources: the logs that contributed. lags_s, residual_ss: the lag scan (for plots).
         speed_ratio_range: the converter speed ratios whose samples were used [1].
+        turbine_lag_s: the turbine speed's delay behind the engine speed that was undone [s].
     """
 
     engine_inertia_kg_m2: float
@@ -126,6 +129,7 @@ class EngineInertiaEstimate:
     lags_s: np.ndarray
     residual_ss: np.ndarray
     speed_ratio_range: tuple[float, float] = SPEED_RATIO_RANGE
+    turbine_lag_s: float = 0.0
 
 
 def _pooled_fit(samples: Sequence[EngineInertiaSamples]) -> tuple[np.ndarray, float]:
@@ -145,14 +149,18 @@ def _pooled_fit(samples: Sequence[EngineInertiaSamples]) -> tuple[np.ndarray, fl
 def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleDataSheet, torque_gain: float = 1.0,
                        max_lag_s: float = 0.08, lag_step_s: float = 0.005, min_samples: int = 50,
                        min_acceleration_span_rad_s2: float = 20.0,
-                       speed_ratio_range: tuple[float, float] | None = None) -> EngineInertiaEstimate:
+                       speed_ratio_range: tuple[float, float] | None = None,
+                       turbine_lag_s: float = 0.0, lag_centre_s: float = 0.0) -> EngineInertiaEstimate:
     """J_E (eq. 1) and the torque signal's lag behind the engine speed, pooled over ``logs``.
 
     Logs whose open-converter samples span less than ``min_acceleration_span_rad_s2`` [rad/s^2] of
     engine acceleration are left out (a steady drive cannot separate J_E from T_0).  The lag is
-    scanned over +-``max_lag_s`` [s] in ``lag_step_s`` steps and refined by a parabola through the
+    scanned over ``lag_centre_s`` +-``max_lag_s`` [s] in ``lag_step_s`` steps and refined by a parabola through the
     smallest residual sum of squares.  ``speed_ratio_range``: the converter speed ratios used [1];
     None: ``SPEED_RATIO_RANGE``, or ``WIDE_SPEED_RATIO_RANGE`` when no log has enough samples in it.
+    ``turbine_lag_s`` [s]: the turbine speed's delay behind the engine speed, undone before the speed
+    ratio is formed (:func:`estimate_turbine_lag`; 10 ms moves J_E by 2-10 %: the pump torque follows
+    the speed ratio steeply near coupling).
 
     Raises:
         CalibrationError: no log with an engine-speed flare in an open converter.
@@ -161,8 +169,8 @@ def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleD
     used_range = SPEED_RATIO_RANGE
     for used_range in _candidate_ranges(speed_ratio_range):
         for source, frame in logs:
-            x = engine_inertia_samples(frame, sheet, torque_gain, 0.0, source,
-                                       speed_ratio_range=used_range).engine_acceleration_rad_s2
+            x = engine_inertia_samples(frame, sheet, torque_gain, 0.0, source, speed_ratio_range=used_range,
+                                       turbine_lag_s=turbine_lag_s).engine_acceleration_rad_s2
             if x.size >= min_samples and np.ptp(x) >= min_acceleration_span_rad_s2:
                 usable.append((source, frame))
         if usable:
@@ -172,11 +180,11 @@ def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleD
         raise CalibrationError(f"no log of {len(logs)} lets the engine inertia J_E be fitted (eq. 1): need a throttle "
                                "step with the converter open (a constant-acceleration run or a launch) at speed "
                                f"ratio {speed_ratio_range[0]:g}-{speed_ratio_range[1]:g}")
-    lags = np.arange(-max_lag_s, max_lag_s + 1e-9, lag_step_s)
+    lags = lag_centre_s + np.arange(-max_lag_s, max_lag_s + 1e-9, lag_step_s)
 
     def at(lag_s: float) -> tuple[list[EngineInertiaSamples], np.ndarray, float]:
-        samples = [engine_inertia_samples(frame, sheet, torque_gain, lag_s, source, speed_ratio_range=speed_ratio_range)
-                   for source, frame in usable]
+        samples = [engine_inertia_samples(frame, sheet, torque_gain, lag_s, source, speed_ratio_range=speed_ratio_range,
+                                          turbine_lag_s=turbine_lag_s) for source, frame in usable]
         coefficients, ss = _pooled_fit(samples)
         return samples, coefficients, ss
 
@@ -199,7 +207,100 @@ def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleD
         # samples 10 ms apart are correlated over the filter's ~0.25 s: count a quarter second as one
         std = float(np.sqrt(ss / dof / np.sum((x - x.mean()) ** 2) * 25.0))
     return EngineInertiaEstimate(float(coefficients[0]), std, lag, tuple(map(float, coefficients[1:])), n,
-                                 tuple(source for source, _ in usable), lags, scan, speed_ratio_range)
+                                 tuple(source for source, _ in usable), lags, scan, speed_ratio_range,
+                                 turbine_lag_s)
+
+
+TURBINE_LAG_MIN_LOGS = 3
+"""Logs with locked-converter engine-speed changes that a measured turbine-speed lag needs [1]."""
+TURBINE_LAG_MAX_STD_S = 0.004
+"""Largest jackknife std [s] at which the turbine-speed lag counts as measured (4 ms: J_E within 1-4 %)."""
+TURBINE_LAG_STD_FLOOR_S = 0.001
+"""Least std [s] a measured turbine-speed lag states: the jackknife over logs misses a bias they
+share; on the simulated family the estimate came within 0.5 ms of the true transport delays."""
+UNMEASURED_TURBINE_LAG_STD_S = 0.010
+"""Std [s] of the turbine speed's delay behind the engine speed when no log measures it.  The two
+come from different control units (transmission and engine), each 10-30 ms late on a production
+bus, so their difference is of the order of +-10 ms; the lag is then taken as 0 and this std goes
+into J_E's (:func:`calib.engine.fit_engine_inertia` refitted 1 std away)."""
+
+
+@dataclass(frozen=True)
+class TurbineLag:
+    """The turbine-speed signal's delay behind the engine-speed signal.
+
+    Attributes:
+        lag_s: the delay [s] (positive: the turbine speed arrives later); 0 when not measured.
+        std_s: its standard error [s] (jackknife over logs), or ``UNMEASURED_TURBINE_LAG_STD_S``.
+        measured: whether the logs measured it. n_logs, n_samples: what they gave.
+    """
+
+    lag_s: float
+    std_s: float
+    measured: bool
+    n_logs: int
+    n_samples: int
+
+
+def estimate_turbine_lag(logs: Sequence[tuple[str, pd.DataFrame]], cutoff_hz: float = FILTER_CUTOFF_HZ,
+                         margin_s: float = 0.5, min_span_rad_s2: float = 20.0,
+                         min_logs: int = TURBINE_LAG_MIN_LOGS, max_std_s: float = TURBINE_LAG_MAX_STD_S) -> TurbineLag:
+    """The turbine speed's transport delay behind the engine speed, from locked-converter stretches.
+
+    With the lock-up clutch closed omega_T = omega_E, so while the engine speed changes the logged
+    difference is the difference of the two delays: ``omega_T(t) - omega_E(t) = -lag domega_E/dt``
+    [rad/s].  Fitted by least squares with one offset per log over the samples at least ``margin_s``
+    [s] inside a locked stretch without a shift, both speeds low-passed as in the J_E fit
+    (``cutoff_hz`` [Hz]: unfiltered, the derivative's noise shrinks the slope towards 0).  The margin
+    keeps out the state signal's own delay, the clutch's engagement and what the zero-phase filter
+    spreads from the slipping converter outside into the stretch (0.2 s gave the lag 2-3 ms short).  Only logs whose locked engine acceleration
+    spans ``min_span_rad_s2`` [rad/s^2] count (launches and urban drives do; steady cruises and
+    open-converter ramps do not).  Measured with ``min_logs`` such logs and a jackknife std within
+    ``max_std_s`` [s] (stated as at least ``TURBINE_LAG_STD_FLOOR_S``); otherwise lag 0 with
+    ``UNMEASURED_TURBINE_LAG_STD_S``.
+    """
+    from scipy.ndimage import binary_erosion
+
+    pieces: list[tuple[np.ndarray, np.ndarray]] = []
+    for _source, frame in logs:
+        if "turbine_speed" not in frame.columns or "engine_speed" not in frame.columns or len(frame) < 64:
+            continue
+        time = np.asarray(frame.index, dtype=float)
+        rate = 1.0 / float(np.median(np.diff(time)))
+        engine_speed = lowpass(frame["engine_speed"].to_numpy(dtype=float), rate, cutoff_hz)
+        turbine_speed = lowpass(frame["turbine_speed"].to_numpy(dtype=float), rate, cutoff_hz)
+        inside = lockup_state(frame) == LOCKED
+        if "gear_shift_active" in frame.columns:
+            inside &= np.nan_to_num(frame["gear_shift_active"].to_numpy(dtype=float), nan=1.0) < 0.5
+        margin = max(round(margin_s * rate), 1)
+        inside = binary_erosion(inside, np.ones(2 * margin + 1, dtype=bool))
+        acceleration = derivative(engine_speed, time)
+        difference = turbine_speed - engine_speed
+        inside &= np.isfinite(acceleration) & np.isfinite(difference)
+        if inside.sum() >= 50 and np.ptp(acceleration[inside]) >= min_span_rad_s2:
+            pieces.append((acceleration[inside], difference[inside]))
+
+    def fit(chosen: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
+        x = np.concatenate([a for a, _ in chosen])
+        y = np.concatenate([d for _, d in chosen])
+        design = np.zeros((x.size, 1 + len(chosen)))
+        design[:, 0] = x
+        row = 0
+        for k, (a, _) in enumerate(chosen):
+            design[row:row + a.size, 1 + k] = 1.0
+            row += a.size
+        coefficients, *_ = np.linalg.lstsq(design, y, rcond=None)
+        return float(-coefficients[0])
+
+    n_samples = sum(a.size for a, _ in pieces)
+    if len(pieces) < min_logs:
+        return TurbineLag(0.0, UNMEASURED_TURBINE_LAG_STD_S, False, len(pieces), n_samples)
+    lag = fit(pieces)
+    jack = np.array([fit([p for j, p in enumerate(pieces) if j != k]) for k in range(len(pieces))])
+    std = float(np.sqrt((len(jack) - 1) / len(jack) * np.sum((jack - jack.mean()) ** 2)))
+    if std > max_std_s:
+        return TurbineLag(0.0, UNMEASURED_TURBINE_LAG_STD_S, False, len(pieces), n_samples)
+    return TurbineLag(lag, max(std, TURBINE_LAG_STD_FLOOR_S), True, len(pieces), n_samples)
 
 
 def _candidate_ranges(speed_ratio_range: tuple[float, float] | None) -> tuple[tuple[float, float], ...]:

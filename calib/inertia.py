@@ -727,7 +727,8 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                       mass_kg: float | None = None, criteria: SegmentCriteria | None = None,
                       gears: Sequence[int] | None = None, torque_lag_s: float | None = None,
                       correct_grade: bool = True, anchored: bool = True, sources: Sequence[SourceFile] = (),
-                      min_windows: int = 3, engine_inertia: bool = True) -> InertiaResult:
+                      min_windows: int = 3, engine_inertia: bool = True,
+                      lag_logs: Sequence[LogInput] = ()) -> InertiaResult:
     """Lag estimate, constant-acceleration windows and the eq. 7 regression per gear.
 
     Args:
@@ -741,6 +742,9 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         engine_inertia: also fit J_E of eq. 1 (``calib.engine.fit_engine_inertia``, with the torque
             signal's lag behind the engine speed) and regress eq. 7 again with T_Eout = T_Ein - J_E
             domega_E/dt on the same windows: the engine-out equivalent mass per gear.
+        lag_logs: further logs (launches, urban drives) whose locked-converter stretches measure the
+            turbine speed's delay behind the engine speed for the J_E fit
+            (``calib.engine.estimate_turbine_lag``); nothing else is taken from them.
     """
     criteria = criteria or SegmentCriteria()
     if mass_kg is not None:
@@ -790,30 +794,51 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
     regressions = _regressions(windows, wanted, anchored, min_windows, notes, "", reference_mass)
     engine_fit = None
     engine_regressions: dict[int, InertiaRegression] = {}
+    engine_inertia_std = float("nan")
+    engine_out_std: dict[int, float] = {}  # the regression's std and J_E's share [kg]
+    turbine_lag = None
     if engine_inertia:
-        from calib.engine import SPEED_RATIO_RANGE, fit_engine_inertia
+        from calib.engine import SPEED_RATIO_RANGE, estimate_turbine_lag, fit_engine_inertia
 
+        turbine_lag = estimate_turbine_lag([(log.source, log.frame) for log in (*logs, *lag_logs)])
         try:
             engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
-                                            friction.engine_torque_gain)
+                                            friction.engine_torque_gain, turbine_lag_s=turbine_lag.lag_s)
+            # J_E's share of the turbine lag's uncertainty: the fit again one std of the lag away
+            # (the torque lag follows the turbine's about one to one: a narrow scan around it)
+            moved = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet, friction.engine_torque_gain,
+                                       speed_ratio_range=engine_fit.speed_ratio_range,
+                                       turbine_lag_s=turbine_lag.lag_s + turbine_lag.std_s, max_lag_s=0.02,
+                                       lag_centre_s=engine_fit.engine_torque_lag_s + turbine_lag.std_s)
         except CalibrationError as exc:
             notes.append(f"engine inertia not calibrated: {exc}")
         else:
+            lag_share = abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
+            engine_inertia_std = float(np.hypot(engine_fit.std_kg_m2, lag_share))
+            notes.append(_turbine_lag_note(turbine_lag, lag_share))
             if engine_fit.speed_ratio_range != SPEED_RATIO_RANGE:  # a tight converter: its ramps run above 0.85
                 low, high = engine_fit.speed_ratio_range
                 notes.append(f"engine inertia from the converter relation at speed ratio {low:g}-{high:g} (no ramp "
                              f"with the converter open below {SPEED_RATIO_RANGE[1]:g}, where its capacity is less steep)")
     if engine_fit is not None:
-        notes.append(f"engine inertia J_E {engine_fit.engine_inertia_kg_m2:.4f} +- {engine_fit.std_kg_m2:.4f} kg m^2 "
+        notes.append(f"engine inertia J_E {engine_fit.engine_inertia_kg_m2:.4f} +- {engine_inertia_std:.4f} kg m^2 "
                      f"(eq. 1, converter relation, {len(engine_fit.sources)} logs), torque lag behind the engine "
                      f"speed {engine_fit.engine_torque_lag_s * 1000:+.0f} ms")
-        engine_windows = [measure_window(log.frame, segment, sheet, friction, log.mass_kg,
-                                         engine_fit.engine_torque_lag_s, reference, criteria,
-                                         engine_fit.engine_inertia_kg_m2, float(np.mean(engine_fit.offsets_Nm)),
-                                         slip_stiffness)
-                          for log, segment, reference in found_windows]
-        engine_regressions = {r.gear: r for r in _regressions(engine_windows, wanted, anchored, min_windows, notes,
-                                                               " (engine-out)", reference_mass)}
+
+        def engine_out(inertia_kg_m2: float, quiet: bool) -> dict[int, InertiaRegression]:
+            assert engine_fit is not None
+            measured = [measure_window(log.frame, segment, sheet, friction, log.mass_kg,
+                                       engine_fit.engine_torque_lag_s, reference, criteria, inertia_kg_m2,
+                                       float(np.mean(engine_fit.offsets_Nm)), slip_stiffness)
+                        for log, segment, reference in found_windows]
+            return {r.gear: r for r in _regressions(measured, wanted, anchored, min_windows, [] if quiet else notes,
+                                                    " (engine-out)", reference_mass)}
+
+        engine_regressions = engine_out(engine_fit.engine_inertia_kg_m2, quiet=False)
+        # the engine-out masses trade off against J_E: their std carries J_E's (the replay uses the pair)
+        moved_regressions = engine_out(engine_fit.engine_inertia_kg_m2 + engine_inertia_std, quiet=True)
+        engine_out_std = {gear: float(np.hypot(r.std_kg, r.equivalent_mass_kg - moved_regressions[gear].equivalent_mass_kg))
+                          for gear, r in engine_regressions.items() if gear in moved_regressions}
     nan = float("nan")
     one_mass = float(np.ptp([w.mass_kg for w in windows])) < MIN_MASS_SPREAD_KG
     if one_mass:
@@ -836,7 +861,7 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         entries.append(GearInertia(gear=r.gear, equivalent_mass_kg=r.equivalent_mass_kg, std_kg=r.std_kg,
                                    r_squared=r.r_squared, n_windows=r.n_windows, duration_s=r.duration_s,
                                    equivalent_mass_engine_out_kg=out.equivalent_mass_kg if out else nan,
-                                   std_engine_out_kg=out.std_kg if out else nan,
+                                   std_engine_out_kg=engine_out_std.get(r.gear, out.std_kg) if out else nan,
                                    r_squared_engine_out=out.r_squared if out else nan,
                                    equivalent_mass_per_kg=slope, equivalent_mass_engine_out_per_kg=slope_out,
                                    friction_slope_N_per_mps=r.friction_error_slope_N_per_mps,
@@ -846,12 +871,25 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
     calibration = InertiaCalibration(
         gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),
         engine_inertia_kg_m2=engine_fit.engine_inertia_kg_m2 if engine_fit else nan,
-        engine_inertia_std_kg_m2=engine_fit.std_kg_m2 if engine_fit else nan,
+        engine_inertia_std_kg_m2=engine_inertia_std if engine_fit else nan,
         engine_torque_lag_s=engine_fit.engine_torque_lag_s if engine_fit else 0.0,
         engine_drag_Nm=float(np.mean(engine_fit.offsets_Nm)) if engine_fit else 0.0,
+        turbine_lag_s=turbine_lag.lag_s if turbine_lag else 0.0,
+        turbine_lag_std_s=turbine_lag.std_s if turbine_lag else nan,
         tire_slip_stiffness_per_load=slip_stiffness if np.isfinite(slip_stiffness) else 0.0)
     return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes),
                          engine_fit, tuple(engine_regressions.values()))
+
+
+def _turbine_lag_note(lag: Any, inertia_share_kg_m2: float) -> str:
+    """What the J_E fit took for the turbine speed's delay (a ``calib.engine.TurbineLag``)."""
+    if lag.measured:
+        return (f"turbine speed {lag.lag_s * 1000:+.1f} +- {lag.std_s * 1000:.1f} ms behind the engine speed (locked "
+                f"converter, {lag.n_logs} logs), undone in the J_E fit; J_E +- {inertia_share_kg_m2:.4f} kg m^2 from it")
+    return (f"turbine speed's delay behind the engine speed not measured ({lag.n_logs} logs with the lock-up closed "
+            f"while the engine speed changes; 3 needed): taken as 0 +- {lag.std_s * 1000:.0f} ms, which gives J_E "
+            f"+- {inertia_share_kg_m2:.4f} kg m^2 and the engine-out masses their share; launches or urban drives "
+            "(lag_logs; `calib inertia` reads a manifest's) measure it")
 
 
 def friction_range_warnings(windows: Sequence[InertiaWindow], friction: FrictionCalibration) -> list[str]:

@@ -293,6 +293,9 @@ class InertiaCalibration:
             the torque lag to use with eq. 1 explicit (T_Eout, equivalent_mass_engine_out_kg).
         engine_drag_Nm: T_0 of the J_E fit [N m]: the engine-side drag before the converter (the
             transmission's oil pump), which the converter multiplies by R_TC like the engine torque.
+        turbine_lag_s: the turbine speed's delay behind the engine speed that the J_E fit undid [s]
+            (``calib.engine.estimate_turbine_lag``; 0 when not measured). turbine_lag_std_s: its std
+            [s], part of ``engine_inertia_std_kg_m2`` and of the engine-out masses' std.
         tire_slip_stiffness_per_load: C of the tyres' traction slip s = F_x / (C F_z) [1], fitted on an
             all-wheel-drive car's ramps (``calib.inertia.estimate_slip_stiffness``) and taken out of its
             wheel speeds in calibration and replay alike; 0: not fitted (a free axle gives the speed).
@@ -306,6 +309,8 @@ class InertiaCalibration:
     engine_inertia_std_kg_m2: float = float("nan")
     engine_torque_lag_s: float = 0.0
     engine_drag_Nm: float = 0.0
+    turbine_lag_s: float = 0.0
+    turbine_lag_std_s: float = float("nan")
     tire_slip_stiffness_per_load: float = 0.0
 
     def gear_inertia(self, gear: int) -> GearInertia:
@@ -337,6 +342,8 @@ class InertiaCalibration:
             "engine_inertia_std_kg_m2": self.engine_inertia_std_kg_m2,
             "engine_torque_lag_s": self.engine_torque_lag_s,
             "engine_drag_Nm": self.engine_drag_Nm,
+            "turbine_lag_s": self.turbine_lag_s,
+            "turbine_lag_std_s": self.turbine_lag_std_s,
             **({"tire_slip_stiffness_per_load": self.tire_slip_stiffness_per_load}
                if self.tire_slip_stiffness_per_load > 0 else {}),
             "gear": [_dataclass_dict(entry) for entry in self.gears],
@@ -357,6 +364,8 @@ class InertiaCalibration:
                 engine_inertia_std_kg_m2=float(data.get("engine_inertia_std_kg_m2", float("nan"))),
                 engine_torque_lag_s=float(data.get("engine_torque_lag_s", 0.0)),
                 engine_drag_Nm=float(data.get("engine_drag_Nm", 0.0)),
+                turbine_lag_s=float(data.get("turbine_lag_s", 0.0)),
+                turbine_lag_std_s=float(data.get("turbine_lag_std_s", float("nan"))),
                 tire_slip_stiffness_per_load=float(data.get("tire_slip_stiffness_per_load", 0.0)),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:

@@ -203,8 +203,13 @@ def run_campaign(folder: Path, *, figures: bool = False, workers: int = 2, progr
         friction = calibrate_friction(friction_inputs, sheet, rotating_mass_factor=DEFAULT_ROTATING_MASS_FACTOR,
                                       sources=source_files([*friction_logs, *inertia_logs]),
                                       transient_logs=inertia_inputs)
+    # as `calib inertia MANIFEST` does: the other rows measure the turbine speed's delay (J_E fit)
+    read_paths = {log.path for log in (*friction_logs, *inertia_logs)}
+    other_logs = [log for log in collect_inputs(source.logs, None) if log.path not in read_paths]
+    lag_inputs = [*friction_inputs, *read_logs(other_logs, sheet, source, progress=progress)]
     with stage("inertia calibration", enabled=progress):
-        inertia = calibrate_inertia(inertia_inputs, sheet, friction.calibration, sources=source_files(inertia_logs))
+        inertia = calibrate_inertia(inertia_inputs, sheet, friction.calibration, lag_logs=lag_inputs,
+                                    sources=source_files([*inertia_logs, *friction_logs, *other_logs]))
     vehicle = CalibratedVehicle(sheet=sheet, friction=friction.calibration, inertia=inertia.calibration)
     manifest = read_manifest(folder / "manifest.csv")
     selected = manifest[manifest["manoeuvre"].isin(DEFAULT_MANOEUVRES)]

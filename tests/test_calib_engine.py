@@ -5,6 +5,7 @@ J_E = 0.21 kg m^2 and transport delays of 30 ms on the torque, 15 ms on the engi
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from calib.engine import engine_inertia_fit, fit_engine_inertia
@@ -75,3 +76,82 @@ def test_torque_gain_from_open_converter_transients() -> None:
     assert estimate is not None and estimate.n_logs == 4
     assert estimate.gain == pytest.approx(VEHICLE.sensors.engine_torque_gain, rel=0.015)
     assert fit_transient_torque_gain(logs[:2], SHEET) is None
+
+
+def _locked_frame(lag_s: float, phase: float, seconds: float = 30.0) -> pd.DataFrame:
+    """Engine speed omega(t) and turbine speed omega(t - lag_s) [rad/s] at 100 Hz with the lock-up
+    closed, but open in the middle third (where the converter slips and nothing is measured)."""
+    time = np.arange(0.0, seconds, 0.01)
+
+    def omega(t: np.ndarray) -> np.ndarray:  # revving between 150 and 350 rad/s, up to ~90 rad/s^2
+        return 250.0 + 100.0 * np.sin(2 * np.pi * 0.15 * t + phase)
+
+    state = np.full(time.size, 2.0)
+    state[time.size // 3: 2 * time.size // 3] = 0.0
+    turbine = np.where(state == 2.0, omega(time - lag_s), 0.8 * omega(time))
+    return pd.DataFrame({"engine_speed": omega(time), "turbine_speed": turbine, "lockup_state": state},
+                        index=pd.Index(time, name="time"))
+
+
+def test_turbine_lag_is_the_delay_difference_seen_with_the_clutch_locked() -> None:
+    # Reference: the analytic delay. With omega_T = omega_E (locked), a turbine speed 12 ms late
+    # differs by -0.012 s x domega/dt; the fit gets the 12 ms back and states at least the floor.
+    from calib.engine import TURBINE_LAG_STD_FLOOR_S, estimate_turbine_lag
+
+    logs = [(f"log{k}", _locked_frame(0.012, phase)) for k, phase in enumerate((0.0, 1.0, 2.0, 3.0))]
+    lag = estimate_turbine_lag(logs)
+    assert lag.measured and lag.n_logs == 4
+    assert lag.lag_s == pytest.approx(0.012, abs=0.0005)
+    assert lag.std_s == pytest.approx(TURBINE_LAG_STD_FLOOR_S)
+    # a turbine speed that arrives early gives a negative lag
+    assert estimate_turbine_lag([(f"log{k}", _locked_frame(-0.008, k)) for k in range(3)]).lag_s == \
+        pytest.approx(-0.008, abs=0.0005)
+
+
+def test_turbine_lag_not_measured_without_locked_speed_changes() -> None:
+    # Two logs are too few; open-converter or steady locked logs measure nothing: lag 0 with the
+    # unmeasured std, which calib inertia turns into J_E's share.
+    from calib.engine import UNMEASURED_TURBINE_LAG_STD_S, estimate_turbine_lag
+
+    two = estimate_turbine_lag([(f"log{k}", _locked_frame(0.012, k)) for k in range(2)])
+    assert not two.measured and two.lag_s == 0.0 and two.std_s == UNMEASURED_TURBINE_LAG_STD_S
+    steady = []
+    for k in range(4):
+        frame = _locked_frame(0.012, k)
+        frame["engine_speed"] = frame["turbine_speed"] = 200.0
+        steady.append((f"steady{k}", frame))
+    assert not estimate_turbine_lag(steady).measured
+    opened = []
+    for k in range(4):
+        frame = _locked_frame(0.012, k)
+        frame["lockup_state"] = 0.0
+        opened.append((f"open{k}", frame))
+    assert estimate_turbine_lag(opened).n_logs == 0
+
+
+def test_turbine_lag_from_launches_makes_the_engine_inertia_right() -> None:
+    # Reference: the simulator's hidden truth on the compact car (lock-up from gear 2): J_E 0.13 kg m^2,
+    # turbine speed 10 ms behind the engine speed.  Its launches' locked stretches measure the lag
+    # (within its stated std), and the ramps' J_E with it undone comes within 1 %; with the
+    # turbine taken as on time it is 3-4 % low (the pump torque follows the speed ratio).
+    from calib.engine import estimate_turbine_lag
+    from calib.vehicle import VehicleDataSheet
+    from pipelines.simulator.family import data_sheet_dict, family_vehicle, member
+
+    car = family_vehicle("compact_fwd", 1)
+    sheet = VehicleDataSheet.from_dict(data_sheet_dict(member("compact_fwd")))
+    delays = dict(car.sensors.delay_s)
+    true_lag = delays["turbine_speed"] - delays["engine_speed"]
+    launches = [(f"launch{seed}", simulate(car, manoeuvres.launch(throttle=throttle), 0.0, seed=seed,
+                                           with_truth=False).sensors)
+                for seed, throttle in ((1, 0.3), (2, 0.45), (3, 0.6))]
+    lag = estimate_turbine_lag(launches)
+    assert lag.measured and abs(lag.lag_s - true_lag) <= lag.std_s
+    ramps = [(f"ramp{k}", simulate(car, manoeuvres.constant_acceleration(gear, rate, 8 / 3.6, end_kmh / 3.6), 0.0,
+                                   seed=7, with_truth=False).sensors)
+             for k, (gear, rate, end_kmh) in enumerate(((1, 0.6, 30), (1, 1.0, 30), (1, 1.4, 30), (2, 0.8, 60)))]
+    gain = car.sensors.engine_torque_gain
+    undone = fit_engine_inertia(ramps, sheet, gain, turbine_lag_s=lag.lag_s)
+    on_time = fit_engine_inertia(ramps, sheet, gain)
+    assert undone.engine_inertia_kg_m2 == pytest.approx(car.engine.inertia_kg_m2, rel=0.01)
+    assert on_time.engine_inertia_kg_m2 < 0.975 * car.engine.inertia_kg_m2

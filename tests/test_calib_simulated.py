@@ -142,3 +142,25 @@ def test_missing_coastdowns_name_the_manoeuvre(campaign: Campaign) -> None:
     coastdowns = len(campaign.friction_logs) - len(cruises)
     fewer = calibrate_friction(campaign.friction_logs[2:], replace(campaign.sheet))
     assert fewer.calibration.road_load.n_segments == coastdowns - 2
+
+
+def test_engine_inertia_states_what_the_unmeasured_turbine_lag_leaves_open(campaign: Campaign, inertia) -> None:
+    # The default car's ramps run with the converter open and its cruises are steady: nothing here
+    # measures the turbine speed's delay behind the engine speed (5 ms on this car), so it is taken
+    # as 0 with calib.engine.UNMEASURED_TURBINE_LAG_STD_S and said so.  Reference: the hidden J_E,
+    # within 2 of its stated std (which now carries that share), and the engine-out masses' std
+    # grown by it (gear 2's engine-out mass is 2.4 % low with 1.3 kg stated: the eq. 7 regression's
+    # own error, which the lumped mass shares; not J_E's).  The calibration file keeps the lag.
+    from calib.engine import UNMEASURED_TURBINE_LAG_STD_S
+    from calib.results import InertiaCalibration
+
+    calibration = inertia.calibration
+    assert calibration.turbine_lag_s == 0.0 and calibration.turbine_lag_std_s == UNMEASURED_TURBINE_LAG_STD_S
+    assert any("turbine speed's delay behind the engine speed not measured" in note for note in inertia.notes)
+    true_inertia = campaign.vehicle.engine.inertia_kg_m2
+    assert abs(calibration.engine_inertia_kg_m2 - true_inertia) <= 2 * calibration.engine_inertia_std_kg_m2
+    regressions = {r.gear: r for r in inertia.engine_out_regressions}
+    for gear in (1, 2, 3):
+        assert calibration.gear_inertia(gear).std_engine_out_kg > regressions[gear].std_kg, gear
+    again = InertiaCalibration.from_dict(calibration.to_dict())
+    assert (again.turbine_lag_s, again.turbine_lag_std_s) == (calibration.turbine_lag_s, calibration.turbine_lag_std_s)

@@ -4,7 +4,9 @@
     calib inertia LOG... --vehicle VEHICLE.toml --calibration CALDIR -o CALDIR/inertia.toml   # CALDIR/friction.toml
 
 LOG: log files, folders or manifest.csv (with a manifest, only its ``constant_accel`` rows unless
-``--all-manoeuvres``).  The torque lag is estimated from the logs (``--torque-lag S`` fixes it).
+``--all-manoeuvres``; its other rows are read only for the turbine speed's delay behind the engine
+speed, from their locked-converter stretches, which the J_E fit undoes).  The torque lag is
+estimated from the logs (``--torque-lag S`` fixes it).
 Writes inertia.toml (``InertiaCalibration``, units and input hashes in its header); ``--json``
 prints a list of {gear, equivalent_mass_kg, std_kg}.
 """
@@ -66,15 +68,21 @@ def run_inertia(source: _common.CalibInputs, *, friction_toml: Path, output: Pat
 
     inputs = _common.collect_inputs(source.logs, None if source.all_manoeuvres else ("constant_accel",),
                                     source.allow_outside_paths)
+    # a manifest's other drives: their locked-converter stretches measure the turbine speed's delay
+    ramp_paths = {log.path for log in inputs}
+    others = [log for log in _common.collect_inputs(source.logs, None, source.allow_outside_paths)
+              if log.path not in ramp_paths]
     _common.check_outputs(output, plot, ("inertia_regression", "torque_lag"), force,
-                          (*(log.path for log in inputs), source.vehicle, friction_toml))
+                          (*(log.path for log in (*inputs, *others)), source.vehicle, friction_toml))
     sheet = _common.load_vehicle(source.vehicle)
     friction = FrictionCalibration.from_dict(read_toml(friction_toml), source=str(friction_toml))
     logs = _common.read_logs(inputs, sheet, source)
-    sources = _common.source_files(inputs)
-    with stage(f"calib inertia: torque lag, engine inertia and eq. 7 per gear from {len(logs)} logs"):
+    lag_logs = _common.read_logs(others, sheet, source) if others else []
+    sources = _common.source_files([*inputs, *others])
+    with stage(f"calib inertia: torque lag, engine inertia and eq. 7 per gear from {len(logs)} logs"
+               + (f" (and the turbine speed's delay from {len(lag_logs)} more)" if lag_logs else "")):
         result = calibrate_inertia(logs, sheet, friction, gears=gears,  # masses are per log (test_mass)
-                                   torque_lag_s=torque_lag_s, sources=sources)
+                                   torque_lag_s=torque_lag_s, sources=sources, lag_logs=lag_logs)
     calibration = result.calibration
     data = calibration.to_dict()
     data["regression"] = [{"gear": r.gear, "method": r.method, "intercept_N": r.intercept_N,

@@ -867,6 +867,10 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                                    friction_slope_N_per_mps=r.friction_error_slope_N_per_mps,
                                    friction_slope_from_mps=r.friction_error_from_mps if sloped else 0.0,
                                    friction_slope_to_mps=r.friction_error_to_mps if sloped else 0.0))
+    if engine_fit is not None:
+        warning = engine_inertia_warning(entries, sheet, engine_fit.engine_inertia_kg_m2)
+        if warning:
+            notes.append(warning)
     entries = model_missing_gears(entries, sheet, MODELLED_GEARS, notes)
     calibration = InertiaCalibration(
         gears=tuple(entries), reference_mass_kg=reference_mass, torque_lag_s=lag.lag_s, sources=tuple(sources),
@@ -916,6 +920,39 @@ MODELLED_GEARS = (1, 2, 3)
 WHEEL_INERTIA_PRIOR_KG_M2 = 4.4
 """Four wheels with tyres and brake discs of a passenger car, about 1.1 kg m^2 each [kg m^2]: the part of
 the equivalent mass that does not scale with the gear ratio, assumed when only one gear was measured."""
+
+
+def engine_inertia_warning(entries: Sequence[GearInertia], sheet: VehicleDataSheet, engine_inertia_kg_m2: float,
+                           ) -> str | None:
+    """A warning when J_E is more than the measured gears' equivalent masses allow, else None.
+
+    The engine-out masses are what turns at wheel and turbine speed: ``m_out(g) = J_w / r^2 +
+    J_T(g) (i_TM(g) i_FD / r)^2`` with J_T(g) >= 0 (turbine, gear sets), so across the gears they
+    cannot fall as the squared overall ratio grows.  A slope more than two of its std below zero
+    (weighted least squares over the measured gears, each with its ``std_engine_out_kg``) means J_E
+    took more than the engine's share of the lumped masses: the torque gain or the converter curve
+    the J_E fit used is likely off.  Needs two measured gears.
+    """
+    measured = [e for e in entries if not e.modelled and np.isfinite(e.equivalent_mass_engine_out_kg)
+                and np.isfinite(e.std_engine_out_kg) and e.std_engine_out_kg > 0]
+    if len(measured) < 2 or not np.isfinite(engine_inertia_kg_m2):
+        return None
+    r = sheet.tire_effective_radius_m
+    rho2 = np.array([(sheet.overall_ratio(e.gear) / r) ** 2 for e in measured])
+    if np.ptp(rho2) <= 0:
+        return None
+    weight = 1.0 / np.array([e.std_engine_out_kg for e in measured]) ** 2
+    design = np.stack([np.ones_like(rho2), rho2], axis=1)
+    normal = design.T @ (design * weight[:, None])
+    coefficients = np.linalg.solve(normal, design.T @ (weight * np.array([e.equivalent_mass_engine_out_kg
+                                                                           for e in measured])))
+    slope, slope_std = float(coefficients[1]), float(np.sqrt(np.linalg.inv(normal)[1, 1]))
+    if slope + 2.0 * slope_std >= 0.0:
+        return None
+    return (f"warning: J_E {engine_inertia_kg_m2:.3f} kg m^2 is more than the equivalent masses allow: the "
+            f"engine-out masses of gears {[e.gear for e in measured]} fall with the squared overall ratio "
+            f"({slope:+.3f} +- {slope_std:.3f} kg m^2, where the turbine-side inertia must be >= 0); the torque "
+            "gain or the converter curve of the J_E fit is likely off, and the engine-out masses with it")
 
 
 def model_missing_gears(entries: Sequence[GearInertia], sheet: VehicleDataSheet, wanted: Sequence[int],

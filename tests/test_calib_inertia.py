@@ -237,3 +237,27 @@ def test_slip_stiffness_round_trips_through_the_inertia_file():
     without = InertiaCalibration(gears=gears, reference_mass_kg=MASS_KG)
     assert "tire_slip_stiffness_per_load" not in without.to_dict()
     assert InertiaCalibration.from_dict(without.to_dict()) == without  # 0: not fitted, no slip taken out
+
+
+def test_an_engine_inertia_larger_than_the_masses_allow_is_warned() -> None:
+    # Reference: eq. 2-4's reflection by hand.  Wheels 60 kg at the wheel, turbine side 0.05 kg m^2
+    # and the engine 0.20 kg m^2 at turbine speed: lumped m_eq(g) = 60 + 0.25 rho^2, rho = i/r.  With
+    # J_E fitted right the engine-out masses grow by 0.05 rho^2: no warning.  J_E fitted at 0.40 (a
+    # torque gain off by 10 % did that on a perturbed car) leaves them falling by 0.15 rho^2: warned.
+    from calib.inertia import engine_inertia_warning
+    from calib.results import GearInertia
+
+    def entries(fitted_engine_inertia: float) -> list[GearInertia]:
+        out = []
+        for gear in (1, 2, 3):
+            rho2 = (SHEET.overall_ratio(gear) / SHEET.tire_effective_radius_m) ** 2
+            lumped = 60.0 + 0.25 * rho2
+            out.append(GearInertia(gear=gear, equivalent_mass_kg=lumped, std_kg=2.0, r_squared=1.0, n_windows=4,
+                                   duration_s=20.0, equivalent_mass_engine_out_kg=lumped - fitted_engine_inertia * rho2,
+                                   std_engine_out_kg=2.0))
+        return out
+
+    assert engine_inertia_warning(entries(0.20), SHEET, 0.20) is None
+    warning = engine_inertia_warning(entries(0.40), SHEET, 0.40)
+    assert warning is not None and warning.startswith("warning: J_E 0.400") and "gears [1, 2, 3]" in warning
+    assert engine_inertia_warning(entries(0.40)[:1], SHEET, 0.40) is None  # one gear: no slope

@@ -371,7 +371,8 @@ class InertiaCalibration:
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ConfigError(f"{source}: not an inertia calibration ({exc})") from None
         required = {"reference_mass_kg": calibration.reference_mass_kg, "torque_lag_s": calibration.torque_lag_s,
-                    "engine_torque_lag_s": calibration.engine_torque_lag_s, "engine_drag_Nm": calibration.engine_drag_Nm}
+                    "engine_torque_lag_s": calibration.engine_torque_lag_s, "engine_drag_Nm": calibration.engine_drag_Nm,
+                    "turbine_lag_s": calibration.turbine_lag_s}
         for g in gears:
             # NaN means "not calibrated" only where it can: the engine-out masses without J_E; a
             # statistic (std, R^2) may be NaN: not known

@@ -127,7 +127,8 @@ def _print_summary(result: InertiaResult, output: Path) -> None:
     print(f"torque lag: {calibration.torque_lag_s * 1000:+.0f} ms; reference mass {calibration.reference_mass_kg:.0f} kg")
     print(f"engine inertia J_E (eq. 1): {calibration.engine_inertia_kg_m2:.4f} +- "
           f"{calibration.engine_inertia_std_kg_m2:.4f} kg m^2; torque behind engine speed "
-          f"{calibration.engine_torque_lag_s * 1000:+.0f} ms")
+          f"{calibration.engine_torque_lag_s * 1000:+.0f} ms, turbine speed behind it "
+          f"{calibration.turbine_lag_s * 1000:+.1f} +- {calibration.turbine_lag_std_s * 1000:.1f} ms")
     print("gear  equivalent mass [kg]  std [kg]  R^2     windows  engine-out [kg]  std [kg]")
     for gear in calibration.gears:
         print(f"{gear.gear:4d}  {gear.equivalent_mass_kg:20.1f}  {gear.std_kg:8.1f}  {gear.r_squared:.4f}  "

@@ -931,6 +931,12 @@ def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, refere
                      "its stated uncertainty by that")
     measured_gears, details = friction_per_gear(measurements, coast.fit, torque_gain_std=gain.std if gain.applied else 0.0,
                                                 accelerometer_offset=offset if offset_calibrated else None)
+    one_way = sorted({d.gear for d in details if d.grade_handling.startswith("one run")})
+    if one_way:
+        stds = [d.std_N for d in details if d.grade_handling.startswith("one run")]
+        notes.append(f"warning: gears {one_way}: friction from one run per speed (cruises driven one way): the head wind "
+                     f"and the grade stay in each point, stated in its std ({min(stds):.0f}-{max(stds):.0f} N); the "
+                     "same cruises driven both ways cancel them")
     calibrated = {g.gear for g in measured_gears if g.n_segments >= min_cruises_per_gear}
     # the loss model and the gears' offsets weigh the points by their own errors; the road load's and
     # the torque gain's, common to all, go back into the modelled points' std afterwards
@@ -963,6 +969,9 @@ def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, refere
                                       loss_model=model.coefficients if model is not None else (np.nan,) * 3)
     cells = coverage(calibration.gears, sheet)
     advice = suggestions(calibration.gears, sheet, offset_calibrated, bool(gain.applied))
+    if one_way:
+        advice.append(f"the cruises in gears {one_way} also the other way on the same road (one run per speed: the "
+                      "wind and grade stay in their friction)")
     return FrictionResult(calibration, coast, tuple(intervals), tuple(measurements), tuple(details),
                           tuple(used), tuple(rejected), tuple(notes), gain, offset, tuple(cells), tuple(advice))
 

@@ -229,3 +229,19 @@ def test_modelled_friction_gets_back_the_errors_every_point_shares() -> None:
     common = np.sqrt(4.0 ** 2 + (ROTATING_MASS_FACTOR_STD * 100.0) ** 2 + (0.02 * 160.0) ** 2)
     assert full.std_N == pytest.approx((6.0, 7.0, np.hypot(5.0, common)))
     assert full.force_N == own.force_N and full.modelled == own.modelled
+
+
+def test_cruises_driven_one_way_are_named_per_gear() -> None:
+    # One cruise log per gear: one run per speed, so the wind and grade stay in each point; the
+    # warning and the advice name those gears and no other.  Driven twice (a run pair), gear 4
+    # drops out of both.
+    coasts = [LogInput(coastdown_log(), "cd1", MASS_KG), LogInput(coastdown_log(), "cd2", MASS_KG)]
+    once = [LogInput(cruise_log([10.0, 15.0, 20.0], 4, 60.0), "cruise4", MASS_KG),
+            LogInput(cruise_log([8.0, 12.0], 2, 90.0, lockup=0), "cruise2", MASS_KG)]
+    result = calibrate_friction(coasts + once, SHEET, torque_gain=1.0)
+    warnings = [n for n in result.notes if "one run per speed" in n]
+    assert len(warnings) == 1 and warnings[0].startswith("warning: gears [2, 4]:")
+    assert any(s.startswith("the cruises in gears [2, 4] also the other way") for s in result.suggestions)
+    twice = [*once, LogInput(cruise_log([10.0, 15.0, 20.0], 4, 60.0), "cruise4b", MASS_KG)]
+    paired = calibrate_friction(coasts + twice, SHEET, torque_gain=1.0)
+    assert next(n for n in paired.notes if "one run per speed" in n).startswith("warning: gears [2]:")

@@ -804,16 +804,19 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         try:
             engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
                                             friction.engine_torque_gain, turbine_lag_s=turbine_lag.lag_s)
-            # J_E's share of the turbine lag's uncertainty: the fit again one std of the lag away
-            # (the torque lag follows the turbine's about one to one: a narrow scan around it)
-            moved = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet, friction.engine_torque_gain,
-                                       speed_ratio_range=engine_fit.speed_ratio_range,
-                                       turbine_lag_s=turbine_lag.lag_s + turbine_lag.std_s, max_lag_s=0.02,
-                                       lag_centre_s=engine_fit.engine_torque_lag_s + turbine_lag.std_s)
         except CalibrationError as exc:
             notes.append(f"engine inertia not calibrated: {exc}")
         else:
-            lag_share = abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
+            # J_E's share of the turbine lag's uncertainty: the fit again one std of the lag away
+            # (the torque lag follows the turbine's about one to one: a narrow scan around it)
+            try:
+                moved = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
+                                           friction.engine_torque_gain, speed_ratio_range=engine_fit.speed_ratio_range,
+                                           turbine_lag_s=turbine_lag.lag_s + turbine_lag.std_s, max_lag_s=0.02,
+                                           lag_centre_s=engine_fit.engine_torque_lag_s + turbine_lag.std_s)
+                lag_share = abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
+            except CalibrationError:  # the shifted speed ratio left too few samples: half J_E as its share
+                lag_share = 0.5 * abs(engine_fit.engine_inertia_kg_m2)
             engine_inertia_std = float(np.hypot(engine_fit.std_kg_m2, lag_share))
             notes.append(_turbine_lag_note(turbine_lag, lag_share))
             if engine_fit.speed_ratio_range != SPEED_RATIO_RANGE:  # a tight converter: its ramps run above 0.85
@@ -890,8 +893,13 @@ def _turbine_lag_note(lag: Any, inertia_share_kg_m2: float) -> str:
     if lag.measured:
         return (f"turbine speed {lag.lag_s * 1000:+.1f} +- {lag.std_s * 1000:.1f} ms behind the engine speed (locked "
                 f"converter, {lag.n_logs} logs), undone in the J_E fit; J_E +- {inertia_share_kg_m2:.4f} kg m^2 from it")
-    return (f"turbine speed's delay behind the engine speed not measured ({lag.n_logs} logs with the lock-up closed "
-            f"while the engine speed changes; 3 needed): taken as 0 +- {lag.std_s * 1000:.0f} ms, which gives J_E "
+    from calib.engine import TURBINE_LAG_MAX_STD_S, TURBINE_LAG_MIN_LOGS
+
+    why = (f"{lag.n_logs} logs with the lock-up closed while the engine speed changes; {TURBINE_LAG_MIN_LOGS} needed"
+           if lag.n_logs < TURBINE_LAG_MIN_LOGS else
+           f"{lag.n_logs} logs with the lock-up closed disagree by more than {TURBINE_LAG_MAX_STD_S * 1000:.0f} ms")
+    return (f"turbine speed's delay behind the engine speed not measured ({why}): taken as 0 +- "
+            f"{lag.std_s * 1000:.0f} ms, which gives J_E "
             f"+- {inertia_share_kg_m2:.4f} kg m^2 and the engine-out masses their share; launches or urban drives "
             "(lag_logs; `calib inertia` reads a manifest's) measure it")
 

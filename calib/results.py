@@ -376,7 +376,10 @@ class InertiaCalibration:
         for g in gears:
             # NaN means "not calibrated" only where it can: the engine-out masses without J_E; a
             # statistic (std, R^2) may be NaN: not known
-            keys = ["equivalent_mass_kg", "equivalent_mass_per_kg", "equivalent_mass_engine_out_per_kg"]
+            keys = [item.name for item in fields(GearInertia)
+                    if item.name not in ("gear", "modelled", "equivalent_mass_engine_out_kg")
+                    and "std" not in item.name and not item.name.startswith("r_squared")
+                    and not (item.name.startswith("friction_slope_") and g.friction_slope_N_per_mps == 0)]
             if np.isfinite(calibration.engine_inertia_kg_m2):
                 keys += ["equivalent_mass_engine_out_kg"]
             required |= {f"gear {g.gear} {key}": getattr(g, key) for key in keys}

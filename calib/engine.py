@@ -61,7 +61,8 @@ def engine_inertia_samples(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_
                            turbine_lag_s: float = 0.0) -> EngineInertiaSamples:
     """Samples of the converter relation (module docstring) of one log.
 
-    Kept: converter open (``calib.conditioning.lockup_state``), SR = omega_T / omega_E inside ``speed_ratio_range``
+    Kept: converter open (``calib.conditioning.lockup_state``) for at least 1/``cutoff_hz`` around the
+    sample, SR = omega_T / omega_E inside ``speed_ratio_range``
     (below coupling, where K(SR) is defined and not too steep), a forward gear, no shift under way,
     torque above ``min_torque_Nm`` [N*m] (the engine drives).  ``torque_lag_s`` [s]: the torque
     signal is read that much later (positive: it arrives after the engine speed); ``turbine_lag_s``
@@ -84,9 +85,21 @@ def engine_inertia_samples(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_
     ok &= np.nan_to_num(frame["gear"].to_numpy(dtype=float)) >= 1
     if "gear_shift_active" in frame.columns:
         ok &= np.nan_to_num(frame["gear_shift_active"].to_numpy(dtype=float), nan=1.0) < 0.5
-    ok &= lockup_state(frame) == OPEN
+    # 1/cutoff inside the open stretches: the zero-phase filter spreads a locked or slipping clutch's
+    # torque (not in the relation) that far into them (on exact simulated launches the transient gain
+    # came out 10 % low without this margin, 0.6 % with it)
+    ok &= _inside(lockup_state(frame) == OPEN, round(rate / cutoff_hz))
     ok &= np.isfinite(torque) & np.isfinite(acceleration)
     return EngineInertiaSamples(source, acceleration[ok], (torque - pump)[ok], pump[ok])
+
+
+def _inside(mask: np.ndarray, margin_samples: int) -> np.ndarray:
+    """``mask`` with ``margin_samples`` taken off each end of every True run (binary erosion)."""
+    from scipy.ndimage import binary_erosion
+
+    if margin_samples <= 0 or not mask.any():
+        return mask
+    return binary_erosion(mask, np.ones(2 * margin_samples + 1, dtype=bool), border_value=1)
 
 
 def engine_inertia_fit(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_gain: float = 1.0,

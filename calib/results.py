@@ -353,7 +353,7 @@ class InertiaCalibration:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "inertia calibration") -> InertiaCalibration:
         try:
-            gears = tuple(GearInertia(**_known(GearInertia, g)) for g in data["gear"])
+            gears = tuple(_typed(GearInertia, g, source) for g in data["gear"])
             sources = tuple(SourceFile(**_known(SourceFile, s)) for s in data.get("source", []))
             calibration = cls(
                 gears=gears,
@@ -392,6 +392,29 @@ class InertiaCalibration:
         if calibration.reference_mass_kg <= 0:
             raise ConfigError(f"{source}: reference_mass_kg must be positive, got {calibration.reference_mass_kg}")
         return calibration
+
+
+def _typed(cls: type, data: Mapping[str, Any], source: str) -> Any:
+    """``cls(**data)`` with each value checked against its field's type (bool, int or float; other
+    fields pass as they are): a wrong type is a one-line ``ConfigError``, never a silent NaN or a
+    string where the replay computes."""
+    values = _known(cls, data)
+    for item in fields(cls):
+        if item.name not in values:
+            continue
+        value, kind = values[item.name], str(item.type)
+        where = f"{source}: {cls.__name__} {item.name}"
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where} is {value!r}, expected true or false")
+        elif kind in ("int", "float"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{where} is {value!r}, expected a number")
+            if kind == "int":
+                if not float(value).is_integer():
+                    raise ConfigError(f"{where} is {value!r}, expected a whole number")
+                values[item.name] = int(value)
+    return cls(**values)
 
 
 def _require_finite(values: Mapping[str, float], source: str) -> None:

@@ -155,3 +155,32 @@ def test_turbine_lag_from_launches_makes_the_engine_inertia_right() -> None:
     on_time = fit_engine_inertia(ramps, sheet, gain)
     assert undone.engine_inertia_kg_m2 == pytest.approx(car.engine.inertia_kg_m2, rel=0.01)
     assert on_time.engine_inertia_kg_m2 < 0.975 * car.engine.inertia_kg_m2
+
+
+def test_a_locked_clutch_next_to_an_open_stretch_does_not_bias_the_transient_gain() -> None:
+    # Reference: the simulator's plant states themselves (no sensor delay, noise or gain: the true
+    # gain is 1) of four launches of the compact car, whose lock-up closes right after the 1-2 shift.
+    # The zero-phase filter spreads the locked clutch's torque, which is not in the converter relation,
+    # about 1/cutoff into the open stretch; without that margin the fit gave 0.90, with it 0.994.
+    from calib.engine import fit_transient_torque_gain
+    from calib.vehicle import VehicleDataSheet
+    from pipelines.simulator.family import data_sheet_dict, family_vehicle, member
+
+    car = family_vehicle("compact_fwd", 1)
+    sheet = VehicleDataSheet.from_dict(data_sheet_dict(member("compact_fwd")))
+    logs = []
+    for seed, throttle in ((5, 0.35), (6, 0.5), (7, 0.42), (8, 0.6)):
+        states = simulate(car, manoeuvres.launch(throttle=throttle), 150.0, seed=seed, with_truth=True).states
+        time = states["time_s"].to_numpy()
+        grid = np.arange(0.0, time[-1], 0.01)
+        columns = {"engine_speed": "engine_speed_rad_s", "turbine_speed": "turbine_speed_rad_s",
+                   "engine_torque": "engine_torque_Nm", "gear": "gear", "gear_shift_active": "gear_shift_active",
+                   "lockup_state": "lockup_state"}
+        frame = pd.DataFrame({name: np.interp(grid, time, states[column].to_numpy(dtype=float))
+                              for name, column in columns.items()}, index=pd.Index(grid, name="time_s"))
+        for discrete in ("gear", "gear_shift_active", "lockup_state"):
+            frame[discrete] = frame[discrete].round()
+        logs.append((f"launch{seed}", frame))
+    estimate = fit_transient_torque_gain(logs, sheet)
+    assert estimate is not None
+    assert estimate.gain == pytest.approx(1.0, abs=0.01)

@@ -817,8 +817,16 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                 lag_share = abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
             except CalibrationError:  # the shifted speed ratio left too few samples: half J_E as its share
                 lag_share = 0.5 * abs(engine_fit.engine_inertia_kg_m2)
-            engine_inertia_std = float(np.hypot(engine_fit.std_kg_m2, lag_share))
+            # and of the torque gain's: the pump torque is most of the logged torque, so a gain error
+            # of g moves J_E by about g T / (domega/dt) (3 % of 150 N m over 100 rad/s^2: 0.045 kg m^2)
+            gain_share = _gain_share(logs, sheet, friction, engine_fit)
+            engine_inertia_std = float(np.hypot(engine_fit.std_kg_m2, np.hypot(lag_share, gain_share)))
             notes.append(_turbine_lag_note(turbine_lag, lag_share))
+            if not friction.engine_torque_gain_calibrated:
+                notes.append(f"warning: J_E {engine_fit.engine_inertia_kg_m2:.3f} +- {engine_inertia_std:.3f} kg m^2 "
+                             f"is fitted with the torque gain NOT calibrated ({gain_share:.3f} of that from the gain's "
+                             "uncertainty): the engine-out masses share it; steady cruises with the converter open "
+                             "calibrate the gain")
             if engine_fit.speed_ratio_range != SPEED_RATIO_RANGE:  # a tight converter: its ramps run above 0.85
                 low, high = engine_fit.speed_ratio_range
                 notes.append(f"engine inertia from the converter relation at speed ratio {low:g}-{high:g} (no ramp "
@@ -886,6 +894,25 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         tire_slip_stiffness_per_load=slip_stiffness if np.isfinite(slip_stiffness) else 0.0)
     return InertiaResult(calibration, lag, tuple(regressions), tuple(windows), tuple(rejected), tuple(notes),
                          engine_fit, tuple(engine_regressions.values()))
+
+
+def _gain_share(logs: Sequence[LogInput], sheet: VehicleDataSheet, friction: FrictionCalibration,
+                engine_fit: Any) -> float:
+    """J_E's std from the torque gain's [kg m^2]: the J_E fit again with the gain one std higher."""
+    from calib.engine import fit_engine_inertia
+    from calib.friction import DEFAULT_TORQUE_GAIN_STD
+
+    gain_std = friction.engine_torque_gain_std if friction.engine_torque_gain_calibrated else DEFAULT_TORQUE_GAIN_STD
+    if not np.isfinite(gain_std) or gain_std <= 0:
+        return 0.0
+    try:
+        moved = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
+                                   friction.engine_torque_gain * (1.0 + gain_std),
+                                   speed_ratio_range=engine_fit.speed_ratio_range, turbine_lag_s=engine_fit.turbine_lag_s,
+                                   max_lag_s=0.02, lag_centre_s=engine_fit.engine_torque_lag_s)
+    except CalibrationError:
+        return 0.5 * abs(engine_fit.engine_inertia_kg_m2)
+    return abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
 
 
 def _turbine_lag_note(lag: Any, inertia_share_kg_m2: float) -> str:

@@ -164,3 +164,18 @@ def test_engine_inertia_states_what_the_unmeasured_turbine_lag_leaves_open(campa
         assert calibration.gear_inertia(gear).std_engine_out_kg > regressions[gear].std_kg, gear
     again = InertiaCalibration.from_dict(calibration.to_dict())
     assert (again.turbine_lag_s, again.turbine_lag_std_s) == (calibration.turbine_lag_s, calibration.turbine_lag_std_s)
+
+
+def test_engine_inertia_with_an_uncalibrated_torque_gain_is_warned_and_widened(campaign: Campaign, friction) -> None:
+    # The same ramps with the friction calibration's torque gain taken as not calibrated (1 +- 0.03,
+    # where the car's is 1.02): J_E is fitted with the logged torque as it is, which moves it, and its
+    # stated std carries the gain's share.  Reference: the hidden J_E within 2 of that std.
+    from dataclasses import replace
+
+    uncalibrated = replace(friction.calibration, engine_torque_gain=1.0, engine_torque_gain_calibrated=False)
+    result = calibrate_inertia(campaign.inertia_logs, campaign.sheet, uncalibrated)
+    calibration = result.calibration
+    assert any(note.startswith("warning: J_E") and "NOT calibrated" in note for note in result.notes)
+    true_inertia = campaign.vehicle.engine.inertia_kg_m2
+    assert abs(calibration.engine_inertia_kg_m2 - true_inertia) <= 2 * calibration.engine_inertia_std_kg_m2
+    assert calibration.engine_inertia_std_kg_m2 > 3 * result.engine_inertia.std_kg_m2  # the gain's share dominates

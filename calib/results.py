@@ -7,7 +7,7 @@ Frozen dataclasses with ``to_dict``/``from_dict`` mirroring the TOML files ``cal
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -353,7 +353,7 @@ class InertiaCalibration:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "inertia calibration") -> InertiaCalibration:
         try:
-            gears = tuple(_typed(GearInertia, g, source) for g in data["gear"])
+            gears = tuple(_unsloped(_typed(GearInertia, g)) for g in data["gear"])
             sources = tuple(SourceFile(**_known(SourceFile, s)) for s in data.get("source", []))
             calibration = cls(
                 gears=gears,
@@ -378,8 +378,7 @@ class InertiaCalibration:
             # statistic (std, R^2) may be NaN: not known
             keys = [item.name for item in fields(GearInertia)
                     if item.name not in ("gear", "modelled", "equivalent_mass_engine_out_kg")
-                    and "std" not in item.name and not item.name.startswith("r_squared")
-                    and not (item.name.startswith("friction_slope_") and g.friction_slope_N_per_mps == 0)]
+                    and "std" not in item.name and not item.name.startswith("r_squared")]
             if np.isfinite(calibration.engine_inertia_kg_m2):
                 keys += ["equivalent_mass_engine_out_kg"]
             required |= {f"gear {g.gear} {key}": getattr(g, key) for key in keys}
@@ -394,25 +393,32 @@ class InertiaCalibration:
         return calibration
 
 
-def _typed(cls: type, data: Mapping[str, Any], source: str) -> Any:
+def _unsloped(entry: GearInertia) -> GearInertia:
+    """Without a friction-error slope its speed range means nothing: 0 (a NaN there is read as 0)."""
+    if entry.friction_slope_N_per_mps == 0 and (entry.friction_slope_from_mps or entry.friction_slope_to_mps):
+        return replace(entry, friction_slope_from_mps=0.0, friction_slope_to_mps=0.0)
+    return entry
+
+
+def _typed(cls: type, data: Mapping[str, Any]) -> Any:
     """``cls(**data)`` with each value checked against its field's type (bool, int or float; other
-    fields pass as they are): a wrong type is a one-line ``ConfigError``, never a silent NaN or a
-    string where the replay computes."""
+    fields pass as they are): a wrong type is a ``ValueError`` (the reader turns it into a one-line
+    ``ConfigError`` naming the file), never a silent NaN or a string where the replay computes."""
     values = _known(cls, data)
     for item in fields(cls):
         if item.name not in values:
             continue
         value, kind = values[item.name], str(item.type)
-        where = f"{source}: {cls.__name__} {item.name}"
+        where = f"{cls.__name__} {item.name}"  # the caller's error names the file
         if kind == "bool":
             if not isinstance(value, bool):
-                raise ConfigError(f"{where} is {value!r}, expected true or false")
+                raise ValueError(f"{where} is {value!r}, expected true or false")
         elif kind in ("int", "float"):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{where} is {value!r}, expected a number")
+                raise ValueError(f"{where} is {value!r}, expected a number")
             if kind == "int":
                 if not float(value).is_integer():
-                    raise ConfigError(f"{where} is {value!r}, expected a whole number")
+                    raise ValueError(f"{where} is {value!r}, expected a whole number")
                 values[item.name] = int(value)
     return cls(**values)
 

@@ -23,7 +23,7 @@ Choices, each stated where it is made:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -801,9 +801,20 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
         from calib.engine import SPEED_RATIO_RANGE, estimate_turbine_lag, fit_engine_inertia
 
         turbine_lag = estimate_turbine_lag([(log.source, log.frame) for log in (*logs, *lag_logs)])
+        fallback = False
         try:
-            engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
-                                            friction.engine_torque_gain, turbine_lag_s=turbine_lag.lag_s)
+            try:
+                engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
+                                                friction.engine_torque_gain, turbine_lag_s=turbine_lag.lag_s)
+            except CalibrationError:
+                if turbine_lag.lag_s == 0.0:
+                    raise
+                # a tight converter: with the delay undone its ramps' speed ratios move past the range
+                # the fit uses; fitted as logged, the whole delay is then J_E's uncertainty
+                engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
+                                                friction.engine_torque_gain)
+                fallback = True
+                turbine_lag = replace(turbine_lag, lag_s=0.0, std_s=abs(turbine_lag.lag_s), measured=False)
         except CalibrationError as exc:
             notes.append(f"engine inertia not calibrated: {exc}")
         else:
@@ -821,7 +832,10 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
             # of g moves J_E by about g T / (domega/dt) (3 % of 150 N m over 100 rad/s^2: 0.045 kg m^2)
             gain_share = _gain_share(logs, sheet, friction, engine_fit)
             engine_inertia_std = float(np.hypot(engine_fit.std_kg_m2, np.hypot(lag_share, gain_share)))
-            notes.append(_turbine_lag_note(turbine_lag, lag_share))
+            notes.append(_turbine_lag_note(turbine_lag, lag_share) if not fallback else
+                         f"warning: J_E fitted with the turbine speed as logged: undoing its measured "
+                         f"{turbine_lag.std_s * 1000:.0f} ms delay left too few open-converter samples in the speed-ratio "
+                         f"range of the fit; J_E +- {lag_share:.4f} kg m^2 from it, and the engine-out masses their share")
             if not friction.engine_torque_gain_calibrated:
                 notes.append(f"warning: J_E {engine_fit.engine_inertia_kg_m2:.3f} +- {engine_inertia_std:.3f} kg m^2 "
                              f"is fitted with the torque gain NOT calibrated ({gain_share:.3f} of that from the gain's "
@@ -847,9 +861,13 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
 
         engine_regressions = engine_out(engine_fit.engine_inertia_kg_m2, quiet=False)
         # the engine-out masses trade off against J_E: their std carries J_E's (the replay uses the pair)
-        moved_regressions = engine_out(engine_fit.engine_inertia_kg_m2 + engine_inertia_std, quiet=True)
-        engine_out_std = {gear: float(np.hypot(r.std_kg, r.equivalent_mass_kg - moved_regressions[gear].equivalent_mass_kg))
-                          for gear, r in engine_regressions.items() if gear in moved_regressions}
+        try:
+            moved_regressions = engine_out(engine_fit.engine_inertia_kg_m2 + engine_inertia_std, quiet=True)
+            moved_masses = {gear: r.equivalent_mass_kg for gear, r in moved_regressions.items()}
+        except CalibrationError:  # J_E one std higher leaves no positive engine-out mass: all of it uncertain
+            moved_masses = {gear: 0.0 for gear in engine_regressions}
+        engine_out_std = {gear: float(np.hypot(r.std_kg, r.equivalent_mass_kg - moved_masses[gear]))
+                          for gear, r in engine_regressions.items() if gear in moved_masses}
     nan = float("nan")
     one_mass = float(np.ptp([w.mass_kg for w in windows])) < MIN_MASS_SPREAD_KG
     if one_mass:

@@ -164,8 +164,12 @@ def run_chain(name: str, folder: Path, legacy: bool = False) -> dict[str, Any]:
     with open(folder / "manifest.csv", newline="") as stream:
         rows = list(csv.DictReader(stream))
 
+    frames: dict[str, Any] = {}  # each log read once: calibration, turbine lag and replay share them
+
     def read(row: dict[str, str]) -> Any:
-        return logtools.read_log(folder / row["log"], dbc=dbc, signal_map=signal_map, rate_hz=100.0)
+        if row["log"] not in frames:
+            frames[row["log"]] = logtools.read_log(folder / row["log"], dbc=dbc, signal_map=signal_map, rate_hz=100.0)
+        return frames[row["log"]]
 
     friction_logs = [LogInput(read(r), r["log"], float(r["true_mass_kg"])) for r in rows
                      if r["manoeuvre"] in CALIBRATION_MANOEUVRES]

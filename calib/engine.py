@@ -93,13 +93,20 @@ def engine_inertia_samples(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_
     return EngineInertiaSamples(source, acceleration[ok], (torque - pump)[ok], pump[ok])
 
 
-def _inside(mask: np.ndarray, margin_samples: int) -> np.ndarray:
-    """``mask`` with ``margin_samples`` taken off each end of every True run (binary erosion)."""
+def _inside(mask: np.ndarray, margin_samples: int, at_the_ends: bool = False) -> np.ndarray:
+    """``mask`` with ``margin_samples`` taken off each end of every True run (binary erosion); a run
+    touching the start or end of the log keeps that end unless ``at_the_ends``."""
     from scipy.ndimage import binary_erosion
 
     if margin_samples <= 0 or not mask.any():
         return mask
-    return binary_erosion(mask, np.ones(2 * margin_samples + 1, dtype=bool), border_value=1)
+    return binary_erosion(mask, np.ones(2 * margin_samples + 1, dtype=bool), border_value=0 if at_the_ends else 1)
+
+
+def _jackknife_std(estimates: np.ndarray) -> float:
+    """Jackknife standard error from the leave-one-out ``estimates`` (one per left-out log)."""
+    n = len(estimates)
+    return float(np.sqrt((n - 1) / n * np.sum((estimates - estimates.mean()) ** 2)))
 
 
 def engine_inertia_fit(frame: pd.DataFrame, sheet: VehicleDataSheet, torque_gain: float = 1.0,
@@ -168,8 +175,8 @@ def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleD
 
     Logs whose open-converter samples span less than ``min_acceleration_span_rad_s2`` [rad/s^2] of
     engine acceleration are left out (a steady drive cannot separate J_E from T_0).  The lag is
-    scanned over ``lag_centre_s`` +-``max_lag_s`` [s] in ``lag_step_s`` steps and refined by a parabola through the
-    smallest residual sum of squares.  ``speed_ratio_range``: the converter speed ratios used [1];
+    scanned over ``lag_centre_s`` +-``max_lag_s`` [s] in ``lag_step_s`` steps and refined by a
+    parabola through the smallest residual sum of squares.  ``speed_ratio_range``: the converter speed ratios used [1];
     None: ``SPEED_RATIO_RANGE``, or ``WIDE_SPEED_RATIO_RANGE`` when no log has enough samples in it.
     ``turbine_lag_s`` [s]: the turbine speed's delay behind the engine speed, undone before the speed
     ratio is formed (:func:`estimate_turbine_lag`; 10 ms moves J_E by 2-10 %: the pump torque follows
@@ -213,7 +220,7 @@ def fit_engine_inertia(logs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleD
     n = sum(s.excess_torque_Nm.size for s in samples)
     if len(samples) >= 3:
         jack = np.array([_pooled_fit([s for j, s in enumerate(samples) if j != k])[0][0] for k in range(len(samples))])
-        std = float(np.sqrt((len(jack) - 1) / len(jack) * np.sum((jack - jack.mean()) ** 2)))
+        std = _jackknife_std(jack)
     else:
         x = np.concatenate([s.engine_acceleration_rad_s2 for s in samples])
         dof = max(n - 1 - len(samples), 1)
@@ -266,14 +273,12 @@ def estimate_turbine_lag(logs: Sequence[tuple[str, pd.DataFrame]], cutoff_hz: fl
     [s] inside a locked stretch without a shift, both speeds low-passed as in the J_E fit
     (``cutoff_hz`` [Hz]: unfiltered, the derivative's noise shrinks the slope towards 0).  The margin
     keeps out the state signal's own delay, the clutch's engagement and what the zero-phase filter
-    spreads from the slipping converter outside into the stretch (0.2 s gave the lag 2-3 ms short).  Only logs whose locked engine acceleration
-    spans ``min_span_rad_s2`` [rad/s^2] count (launches and urban drives do; steady cruises and
+    spreads from the slipping converter outside into the stretch (0.2 s gave the lag 2-3 ms short).
+    Only logs whose locked engine acceleration spans ``min_span_rad_s2`` [rad/s^2] count (launches and urban drives do; steady cruises and
     open-converter ramps do not).  Measured with ``min_logs`` such logs and a jackknife std within
     ``max_std_s`` [s] (stated as at least ``TURBINE_LAG_STD_FLOOR_S``); otherwise lag 0 with
     ``UNMEASURED_TURBINE_LAG_STD_S``.
     """
-    from scipy.ndimage import binary_erosion
-
     pieces: list[tuple[np.ndarray, np.ndarray]] = []
     for _source, frame in logs:
         if "turbine_speed" not in frame.columns or "engine_speed" not in frame.columns or len(frame) < 64:
@@ -285,8 +290,7 @@ def estimate_turbine_lag(logs: Sequence[tuple[str, pd.DataFrame]], cutoff_hz: fl
         inside = lockup_state(frame) == LOCKED
         if "gear_shift_active" in frame.columns:
             inside &= np.nan_to_num(frame["gear_shift_active"].to_numpy(dtype=float), nan=1.0) < 0.5
-        margin = max(round(margin_s * rate), 1)
-        inside = binary_erosion(inside, np.ones(2 * margin + 1, dtype=bool))
+        inside = _inside(inside, max(round(margin_s * rate), 1), at_the_ends=True)
         acceleration = derivative(engine_speed, time)
         difference = turbine_speed - engine_speed
         inside &= np.isfinite(acceleration) & np.isfinite(difference)
@@ -310,7 +314,7 @@ def estimate_turbine_lag(logs: Sequence[tuple[str, pd.DataFrame]], cutoff_hz: fl
         return TurbineLag(0.0, UNMEASURED_TURBINE_LAG_STD_S, False, len(pieces), n_samples)
     lag = fit(pieces)
     jack = np.array([fit([p for j, p in enumerate(pieces) if j != k]) for k in range(len(pieces))])
-    std = float(np.sqrt((len(jack) - 1) / len(jack) * np.sum((jack - jack.mean()) ** 2)))
+    std = _jackknife_std(jack)
     if std > max_std_s:
         return TurbineLag(0.0, UNMEASURED_TURBINE_LAG_STD_S, False, len(pieces), n_samples)
     return TurbineLag(lag, max(std, TURBINE_LAG_STD_FLOOR_S), True, len(pieces), n_samples)
@@ -402,7 +406,7 @@ def fit_transient_torque_gain(logs: Sequence[tuple[str, pd.DataFrame]], sheet: V
             return None
         gain, _, samples = best
         jack = np.array([fit([s for j, s in enumerate(samples) if j != k])[0] for k in range(len(samples))])
-        std = float(np.sqrt((len(jack) - 1) / len(jack) * np.sum((jack - jack.mean()) ** 2)))
+        std = _jackknife_std(jack)
         return TransientTorqueGain(gain, std, sum(s.excess_torque_Nm.size for s in samples), len(samples),
                                    speed_ratio_range)
 

@@ -931,9 +931,10 @@ def calibrate_friction(logs: Sequence[LogInput], sheet: VehicleDataSheet, refere
                      "its stated uncertainty by that")
     measured_gears, details = friction_per_gear(measurements, coast.fit, torque_gain_std=gain.std if gain.applied else 0.0,
                                                 accelerometer_offset=offset if offset_calibrated else None)
-    one_way = sorted({d.gear for d in details if d.grade_handling.startswith("one run")})
+    single_runs = [d for d in details if d.grade_handling.startswith("one run")]
+    one_way = sorted({d.gear for d in single_runs})
     if one_way:
-        stds = [d.std_N for d in details if d.grade_handling.startswith("one run")]
+        stds = [d.std_N for d in single_runs]
         notes.append(f"warning: gears {one_way}: friction from one run per speed (cruises driven one way): the head wind "
                      f"and the grade stay in each point, stated in its std ({min(stds):.0f}-{max(stds):.0f} N); the "
                      "same cruises driven both ways cancel them")

@@ -24,14 +24,22 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from calib.conditioning import HZ_PER_INVERSE_WINDOW, derivative, lowpass
+from calib.engine import (
+    SPEED_RATIO_RANGE,
+    TURBINE_LAG_MAX_STD_S,
+    TURBINE_LAG_MIN_LOGS,
+    EngineInertiaEstimate,
+    TurbineLag,
+    estimate_turbine_lag,
+    fit_engine_inertia,
+)
 from calib.errors import CalibrationError
-from calib.friction import LogInput, wheel_drive_force
+from calib.friction import DEFAULT_TORQUE_GAIN_STD, LogInput, wheel_drive_force
 from calib.physics import STANDARD_GRAVITY_MPS2, inertia_torque, traction_slip
 from calib.results import FrictionCalibration, GearInertia, InertiaCalibration, SourceFile
 from calib.segments import (
@@ -719,7 +727,7 @@ class InertiaResult:
     windows: tuple[InertiaWindow, ...]
     rejected: tuple = ()
     notes: tuple[str, ...] = ()
-    engine_inertia: Any = None  # calib.engine.EngineInertiaEstimate, or None
+    engine_inertia: EngineInertiaEstimate | None = None
     engine_out_regressions: tuple[InertiaRegression, ...] = ()
 
 
@@ -798,39 +806,33 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
     engine_out_std: dict[int, float] = {}  # the regression's std and J_E's share [kg]
     turbine_lag = None
     if engine_inertia:
-        from calib.engine import SPEED_RATIO_RANGE, estimate_turbine_lag, fit_engine_inertia
-
-        turbine_lag = estimate_turbine_lag([(log.source, log.frame) for log in (*logs, *lag_logs)])
+        pairs = [(log.source, log.frame) for log in logs]
+        turbine_lag = estimate_turbine_lag([*pairs, *((log.source, log.frame) for log in lag_logs)])
         fallback = False
         try:
             try:
-                engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
-                                                friction.engine_torque_gain, turbine_lag_s=turbine_lag.lag_s)
+                engine_fit = fit_engine_inertia(pairs, sheet, friction.engine_torque_gain,
+                                                turbine_lag_s=turbine_lag.lag_s)
             except CalibrationError:
                 if turbine_lag.lag_s == 0.0:
                     raise
                 # a tight converter: with the delay undone its ramps' speed ratios move past the range
                 # the fit uses; fitted as logged, the whole delay is then J_E's uncertainty
-                engine_fit = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
-                                                friction.engine_torque_gain)
+                engine_fit = fit_engine_inertia(pairs, sheet, friction.engine_torque_gain)
                 fallback = True
                 turbine_lag = replace(turbine_lag, lag_s=0.0, std_s=abs(turbine_lag.lag_s), measured=False)
         except CalibrationError as exc:
             notes.append(f"engine inertia not calibrated: {exc}")
         else:
-            # J_E's share of the turbine lag's uncertainty: the fit again one std of the lag away
-            # (the torque lag follows the turbine's about one to one: a narrow scan around it)
-            try:
-                moved = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
-                                           friction.engine_torque_gain, speed_ratio_range=engine_fit.speed_ratio_range,
-                                           turbine_lag_s=turbine_lag.lag_s + turbine_lag.std_s, max_lag_s=0.02,
-                                           lag_centre_s=engine_fit.engine_torque_lag_s + turbine_lag.std_s)
-                lag_share = abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
-            except CalibrationError:  # the shifted speed ratio left too few samples: half J_E as its share
-                lag_share = 0.5 * abs(engine_fit.engine_inertia_kg_m2)
-            # and of the torque gain's: the pump torque is most of the logged torque, so a gain error
-            # of g moves J_E by about g T / (domega/dt) (3 % of 150 N m over 100 rad/s^2: 0.045 kg m^2)
-            gain_share = _gain_share(logs, sheet, friction, engine_fit)
+            # J_E's share of the turbine lag's uncertainty (the torque lag follows the turbine's about
+            # one to one) and of the torque gain's: the pump torque is most of the logged torque, so a
+            # gain error g moves J_E by about g T / (domega/dt) (3 % of 150 N m over 100 rad/s^2: 0.045)
+            lag_share = _refit_share(pairs, sheet, engine_fit, friction.engine_torque_gain,
+                                     turbine_lag.lag_s + turbine_lag.std_s, turbine_lag.std_s)
+            gain_std = friction.engine_torque_gain_std if friction.engine_torque_gain_calibrated \
+                else DEFAULT_TORQUE_GAIN_STD
+            gain_share = _refit_share(pairs, sheet, engine_fit, friction.engine_torque_gain * (1.0 + gain_std),
+                                      turbine_lag.lag_s, 0.0) if np.isfinite(gain_std) and gain_std > 0 else 0.0
             engine_inertia_std = float(np.hypot(engine_fit.std_kg_m2, np.hypot(lag_share, gain_share)))
             notes.append(_turbine_lag_note(turbine_lag, lag_share) if not fallback else
                          f"warning: J_E fitted with the turbine speed as logged: undoing its measured "
@@ -914,32 +916,25 @@ def calibrate_inertia(logs: Sequence[LogInput], sheet: VehicleDataSheet, frictio
                          engine_fit, tuple(engine_regressions.values()))
 
 
-def _gain_share(logs: Sequence[LogInput], sheet: VehicleDataSheet, friction: FrictionCalibration,
-                engine_fit: Any) -> float:
-    """J_E's std from the torque gain's [kg m^2]: the J_E fit again with the gain one std higher."""
-    from calib.engine import fit_engine_inertia
-    from calib.friction import DEFAULT_TORQUE_GAIN_STD
-
-    gain_std = friction.engine_torque_gain_std if friction.engine_torque_gain_calibrated else DEFAULT_TORQUE_GAIN_STD
-    if not np.isfinite(gain_std) or gain_std <= 0:
-        return 0.0
+def _refit_share(pairs: Sequence[tuple[str, pd.DataFrame]], sheet: VehicleDataSheet, fit: EngineInertiaEstimate,
+                 torque_gain: float, turbine_lag_s: float, torque_lag_shift_s: float) -> float:
+    """How far J_E moves [kg m^2] when the J_E fit is run again one std away (another torque gain or
+    turbine lag), the torque lag scanned narrowly around ``fit``'s moved by ``torque_lag_shift_s``
+    [s]; half of J_E when that fit finds too few samples."""
     try:
-        moved = fit_engine_inertia([(log.source, log.frame) for log in logs], sheet,
-                                   friction.engine_torque_gain * (1.0 + gain_std),
-                                   speed_ratio_range=engine_fit.speed_ratio_range, turbine_lag_s=engine_fit.turbine_lag_s,
-                                   max_lag_s=0.02, lag_centre_s=engine_fit.engine_torque_lag_s)
+        moved = fit_engine_inertia(pairs, sheet, torque_gain, speed_ratio_range=fit.speed_ratio_range,
+                                   turbine_lag_s=turbine_lag_s, max_lag_s=0.02,
+                                   lag_centre_s=fit.engine_torque_lag_s + torque_lag_shift_s)
     except CalibrationError:
-        return 0.5 * abs(engine_fit.engine_inertia_kg_m2)
-    return abs(moved.engine_inertia_kg_m2 - engine_fit.engine_inertia_kg_m2)
+        return 0.5 * abs(fit.engine_inertia_kg_m2)
+    return abs(moved.engine_inertia_kg_m2 - fit.engine_inertia_kg_m2)
 
 
-def _turbine_lag_note(lag: Any, inertia_share_kg_m2: float) -> str:
+def _turbine_lag_note(lag: TurbineLag, inertia_share_kg_m2: float) -> str:
     """What the J_E fit took for the turbine speed's delay (a ``calib.engine.TurbineLag``)."""
     if lag.measured:
         return (f"turbine speed {lag.lag_s * 1000:+.1f} +- {lag.std_s * 1000:.1f} ms behind the engine speed (locked "
                 f"converter, {lag.n_logs} logs), undone in the J_E fit; J_E +- {inertia_share_kg_m2:.4f} kg m^2 from it")
-    from calib.engine import TURBINE_LAG_MAX_STD_S, TURBINE_LAG_MIN_LOGS
-
     why = (f"{lag.n_logs} logs with the lock-up closed while the engine speed changes; {TURBINE_LAG_MIN_LOGS} needed"
            if lag.n_logs < TURBINE_LAG_MIN_LOGS else
            f"{lag.n_logs} logs with the lock-up closed disagree by more than {TURBINE_LAG_MAX_STD_S * 1000:.0f} ms")

@@ -206,7 +206,8 @@ def run_campaign(folder: Path, *, figures: bool = False, workers: int = 2, progr
     # as `calib inertia MANIFEST` does: the other rows measure the turbine speed's delay (J_E fit)
     read_paths = {log.path for log in (*friction_logs, *inertia_logs)}
     other_logs = [log for log in collect_inputs(source.logs, None) if log.path not in read_paths]
-    lag_inputs = [*friction_inputs, *read_logs(other_logs, sheet, source, progress=progress)]
+    other_inputs = read_logs(other_logs, sheet, source, progress=progress)
+    lag_inputs = [*friction_inputs, *other_inputs]
     with stage("inertia calibration", enabled=progress):
         inertia = calibrate_inertia(inertia_inputs, sheet, friction.calibration, lag_logs=lag_inputs,
                                     sources=source_files([*inertia_logs, *friction_logs, *other_logs]))
@@ -215,7 +216,12 @@ def run_campaign(folder: Path, *, figures: bool = False, workers: int = 2, progr
     selected = manifest[manifest["manoeuvre"].isin(DEFAULT_MANOEUVRES)]
     config, _ = replay_config()
 
+    already_read = {log.source: log.frame for log in other_inputs}  # the drives, read for the turbine lag
+
     def load(log: str) -> pd.DataFrame:
+        frame = already_read.pop(str(folder / log), None)
+        if frame is not None:
+            return frame
         return read_log(folder / log, dbc=folder / "vehicle.dbc", signal_map=folder / "signal_map.toml", rate_hz=100.0)
 
     replay = replay_manifest(selected, load, vehicle, config, figures=figures, progress=progress)
